@@ -1,0 +1,1 @@
+"""InsMOS training sidecar (reference implementation of the method)."""

@@ -1,0 +1,1 @@
+"""Data: SemanticKITTI readers, the LiDAR simulator, boxes, windows."""
