@@ -1,0 +1,8 @@
+<library path="lib/libinsmos_nodelet">
+  <class name="insmos/InsMOSNodelet" type="insmos::InsMOSNodelet" base_class_type="nodelet::Nodelet">
+    <description>
+      InsMOS moving-object segmentation and detection: subscribes to a PointCloud2 and tf,
+      publishes moving/static/labeled clouds, bounding boxes and markers.
+    </description>
+  </class>
+</library>
