@@ -1,0 +1,8 @@
+// The one main() of insmos_core_tests: every test/core/*.cpp is linked into this binary, so the
+// other files define tests only. (catkin_add_gtest links gtest without gtest_main.)
+#include <gtest/gtest.h>
+
+int main(int argc, char** argv) {
+  ::testing::InitGoogleTest(&argc, argv);
+  return RUN_ALL_TESTS();
+}
