@@ -1,0 +1,268 @@
+# insmos: LiDAR moving-object segmentation (InsMOS) for ROS 1, with a ROS-free C++17 core.
+#
+# Two modes (docs/BUILDING.md):
+#   * ROS (catkin found, INSMOS_CORE_ONLY=OFF): messages, insmos_core, the nodelet and node (when
+#     their sources exist), tools, the gtest binary insmos_core_tests; built by scripts/build.sh
+#     with colcon.
+#   * Core only (no catkin, or -DINSMOS_CORE_ONLY=ON): insmos_core, tools and insmos_core_tests
+#     with plain CMake:
+#       cmake -S . -B build-core && cmake --build build-core && ctest --test-dir build-core
+#
+# Sources are globbed (CONFIGURE_DEPENDS), so adding a file needs no edit here:
+#   src/core/*.cpp       -> library insmos_core (ROS-free: Eigen, nlohmann_json, Threads)
+#   src/tools/*.cpp      -> one ROS-free executable per file, named after the file
+#   test/core/*.cpp      -> one gtest binary insmos_core_tests (main() is in test/core/test_main.cpp)
+#   src/ros/*.cpp        -> shared library insmos_nodelet (the nodelet plugin)     [ROS mode only]
+#   src/ros/node/*.cpp   -> executable insmos_node                                 [ROS mode only]
+#   src/ros/tools/*.cpp  -> one ROS executable per file, named after the file      [ROS mode only]
+#   msg/*.msg            -> insmos/<Name> messages                                 [ROS mode only]
+#   cfg/*.cfg            -> dynamic_reconfigure headers                            [ROS mode only]
+cmake_minimum_required(VERSION 3.16)
+project(insmos VERSION 0.1.0 LANGUAGES CXX)
+
+option(INSMOS_CORE_ONLY "Build only the ROS-free core, tools and tests, even where catkin is found" OFF)
+option(INSMOS_NATIVE "Compile everything with -march=native (binaries then need this CPU)" OFF)
+option(INSMOS_OPENMP "Link insmos_core with OpenMP and define INSMOS_HAVE_OPENMP" OFF)
+option(INSMOS_BUILD_TESTS "Core-only mode: build insmos_core_tests (ROS mode follows CATKIN_ENABLE_TESTING)" ON)
+
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type (Release, RelWithDebInfo, Debug)" FORCE)
+endif()
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+# insmos_core is static and linked into the nodelet's shared library.
+set(CMAKE_POSITION_INDEPENDENT_CODE ON)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+
+# Applied to every target: Eigen objects shared between translation units built with different
+# -march settings can disagree on alignment and vectorisation.
+set(INSMOS_WARNINGS -Wall -Wextra)
+if(INSMOS_NATIVE)
+  add_compile_options(-march=native)
+  # GCC 12 reports false "may be used uninitialized" inside avx512fintrin.h for Eigen's
+  # reductions on AVX-512 machines (dozens per file); portable builds keep the warning.
+  if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+    list(APPEND INSMOS_WARNINGS -Wno-maybe-uninitialized)
+  endif()
+endif()
+
+find_package(Eigen3 REQUIRED NO_MODULE)
+find_package(nlohmann_json 3.2 REQUIRED)
+find_package(Threads REQUIRED)
+if(INSMOS_OPENMP)
+  find_package(OpenMP REQUIRED COMPONENTS CXX)
+endif()
+
+# ---------------------------------------------------------------- mode
+set(INSMOS_ROS OFF)
+if(NOT INSMOS_CORE_ONLY)
+  find_package(catkin QUIET)
+  if(catkin_FOUND)
+    set(INSMOS_ROS ON)
+  else()
+    message(STATUS "insmos: catkin not found, building the ROS-free core only")
+  endif()
+endif()
+message(STATUS "insmos: mode ${CMAKE_BUILD_TYPE}, ROS=${INSMOS_ROS}, NATIVE=${INSMOS_NATIVE}, OPENMP=${INSMOS_OPENMP}")
+
+set(INSMOS_SRC ${CMAKE_CURRENT_SOURCE_DIR}/src)
+file(GLOB INSMOS_CORE_SOURCES CONFIGURE_DEPENDS ${INSMOS_SRC}/core/*.cpp)
+file(GLOB INSMOS_TOOL_SOURCES CONFIGURE_DEPENDS ${INSMOS_SRC}/tools/*.cpp)
+file(GLOB INSMOS_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test/core/*.cpp)
+
+if(INSMOS_ROS)
+  # Every ROS dependency is required once catkin is there: a half-built ROS package is worse
+  # than a clear configure error (use -DINSMOS_CORE_ONLY=ON to build without ROS).
+  set(INSMOS_CATKIN_COMPONENTS
+    roscpp nodelet pluginlib tf2 tf2_ros tf2_eigen tf2_sensor_msgs sensor_msgs geometry_msgs
+    std_msgs visualization_msgs diagnostic_updater dynamic_reconfigure message_filters
+    message_generation)
+  find_package(catkin REQUIRED COMPONENTS ${INSMOS_CATKIN_COMPONENTS})
+
+  # jsk_recognition_msgs is optional (not packaged by Debian): with it the nodelet publishes
+  # jsk_recognition_msgs/BoundingBoxArray instead of insmos/BoundingBoxArray (same md5sum).
+  find_package(jsk_recognition_msgs QUIET NO_MODULE)
+  message(STATUS "insmos: jsk_recognition_msgs found: ${jsk_recognition_msgs_FOUND}")
+
+  add_message_files(DIRECTORY msg)
+  generate_messages(DEPENDENCIES std_msgs geometry_msgs sensor_msgs)
+
+  file(GLOB INSMOS_CFG_FILES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/cfg/*.cfg)
+  if(INSMOS_CFG_FILES)
+    generate_dynamic_reconfigure_options(${INSMOS_CFG_FILES})
+  endif()
+
+  file(GLOB INSMOS_ROS_SOURCES CONFIGURE_DEPENDS ${INSMOS_SRC}/ros/*.cpp)
+  file(GLOB INSMOS_NODE_SOURCES CONFIGURE_DEPENDS ${INSMOS_SRC}/ros/node/*.cpp)
+  file(GLOB INSMOS_ROS_TOOL_SOURCES CONFIGURE_DEPENDS ${INSMOS_SRC}/ros/tools/*.cpp)
+  set(INSMOS_EXPORTED_LIBRARIES insmos_core)
+  if(INSMOS_ROS_SOURCES)
+    list(APPEND INSMOS_EXPORTED_LIBRARIES insmos_nodelet)
+  endif()
+
+  catkin_package(
+    INCLUDE_DIRS include
+    LIBRARIES ${INSMOS_EXPORTED_LIBRARIES}
+    CATKIN_DEPENDS message_runtime std_msgs geometry_msgs sensor_msgs
+  )
+endif()
+
+# ---------------------------------------------------------------- the ROS-free core
+add_library(insmos_core STATIC ${INSMOS_CORE_SOURCES})
+target_include_directories(insmos_core PUBLIC
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
+  $<INSTALL_INTERFACE:include>)
+target_link_libraries(insmos_core PUBLIC Eigen3::Eigen nlohmann_json::nlohmann_json Threads::Threads)
+target_compile_options(insmos_core PRIVATE ${INSMOS_WARNINGS})
+if(INSMOS_OPENMP)
+  target_link_libraries(insmos_core PUBLIC OpenMP::OpenMP_CXX)
+  target_compile_definitions(insmos_core PUBLIC INSMOS_HAVE_OPENMP=1)
+endif()
+
+set(INSMOS_TOOL_TARGETS "")
+foreach(source ${INSMOS_TOOL_SOURCES})
+  get_filename_component(name ${source} NAME_WE)
+  add_executable(${name} ${source})
+  target_link_libraries(${name} PRIVATE insmos_core)
+  target_compile_options(${name} PRIVATE ${INSMOS_WARNINGS})
+  list(APPEND INSMOS_TOOL_TARGETS ${name})
+endforeach()
+
+# ---------------------------------------------------------------- the ROS wrapper
+if(INSMOS_ROS)
+  # Generated message (and dynamic_reconfigure) headers live in the devel space.
+  set(INSMOS_ROS_INCLUDE_DIRS
+    ${CMAKE_CURRENT_SOURCE_DIR}/src/ros
+    ${CATKIN_DEVEL_PREFIX}/${CATKIN_GLOBAL_INCLUDE_DESTINATION}
+    ${catkin_INCLUDE_DIRS})
+  set(INSMOS_ROS_LIBRARIES ${catkin_LIBRARIES})
+  if(TARGET pluginlib::pluginlib)
+    list(APPEND INSMOS_ROS_LIBRARIES pluginlib::pluginlib)
+  endif()
+  set(INSMOS_ROS_DEFINITIONS "")
+  if(jsk_recognition_msgs_FOUND)
+    list(APPEND INSMOS_ROS_INCLUDE_DIRS ${jsk_recognition_msgs_INCLUDE_DIRS})
+    list(APPEND INSMOS_ROS_DEFINITIONS INSMOS_HAVE_JSK_MSGS=1)
+  endif()
+
+  # target, then PUBLIC or PRIVATE: ROS includes, libraries, generated headers first.
+  function(insmos_ros_target target scope)
+    target_include_directories(${target} ${scope} ${INSMOS_ROS_INCLUDE_DIRS})
+    target_link_libraries(${target} ${scope} insmos_core ${INSMOS_ROS_LIBRARIES})
+    target_compile_definitions(${target} ${scope} ${INSMOS_ROS_DEFINITIONS})
+    target_compile_options(${target} PRIVATE ${INSMOS_WARNINGS})
+    add_dependencies(${target} ${${PROJECT_NAME}_EXPORTED_TARGETS} ${catkin_EXPORTED_TARGETS}
+      ${jsk_recognition_msgs_EXPORTED_TARGETS})
+  endfunction()
+
+  set(INSMOS_ROS_TARGETS "")
+  if(INSMOS_ROS_SOURCES)
+    add_library(insmos_nodelet SHARED ${INSMOS_ROS_SOURCES})
+    insmos_ros_target(insmos_nodelet PUBLIC)
+    list(APPEND INSMOS_ROS_TARGETS insmos_nodelet)
+  endif()
+  if(INSMOS_NODE_SOURCES)
+    add_executable(insmos_node ${INSMOS_NODE_SOURCES})
+    insmos_ros_target(insmos_node PRIVATE)
+    if(TARGET insmos_nodelet)
+      target_link_libraries(insmos_node PRIVATE insmos_nodelet)
+    endif()
+    list(APPEND INSMOS_ROS_TARGETS insmos_node)
+  endif()
+  foreach(source ${INSMOS_ROS_TOOL_SOURCES})
+    get_filename_component(name ${source} NAME_WE)
+    add_executable(${name} ${source})
+    insmos_ros_target(${name} PRIVATE)
+    if(TARGET insmos_nodelet)
+      target_link_libraries(${name} PRIVATE insmos_nodelet)
+    endif()
+    list(APPEND INSMOS_ROS_TARGETS ${name})
+  endforeach()
+  message(STATUS "insmos: ROS targets: ${INSMOS_ROS_TARGETS}")
+endif()
+
+# ---------------------------------------------------------------- tests
+set(INSMOS_SHARED_DATA_DIR ${CMAKE_CURRENT_SOURCE_DIR}/../shared/data)
+get_filename_component(INSMOS_SHARED_DATA_DIR ${INSMOS_SHARED_DATA_DIR} ABSOLUTE)
+
+function(insmos_configure_tests target)
+  target_link_libraries(${target} insmos_core Threads::Threads)
+  target_compile_options(${target} PRIVATE ${INSMOS_WARNINGS})
+  # Real data (../shared/data) is used when present; the env var INSMOS_SHARED_DATA overrides.
+  target_compile_definitions(${target} PRIVATE INSMOS_SHARED_DATA_DIR="${INSMOS_SHARED_DATA_DIR}")
+endfunction()
+
+# The core must never include a ROS header. Debian installs ROS headers in /usr/include, so the
+# compiler would not notice: a test scans include/insmos (except include/insmos/ros/) and src/core.
+set(INSMOS_ROS_FREE_CHECK ${CMAKE_CURRENT_BINARY_DIR}/insmos_check_ros_free.cmake)
+file(WRITE ${INSMOS_ROS_FREE_CHECK} [=[
+file(GLOB_RECURSE files ${ROOT}/include/insmos/* ${ROOT}/src/core/*)
+set(pattern "^[ \t]*#[ \t]*include[ \t]*[<\"](ros|nodelet|pluginlib|tf|tf2|tf2_ros|tf2_eigen|tf2_sensor_msgs|tf2_geometry_msgs|sensor_msgs|geometry_msgs|std_msgs|visualization_msgs|diagnostic_msgs|diagnostic_updater|dynamic_reconfigure|message_filters|pcl_conversions|pcl_ros|rosbag|jsk_recognition_msgs|insmos/BoundingBox|insmos/BoundingBoxArray)[/.]")
+set(bad "")
+foreach(f ${files})
+  if(f MATCHES "/include/insmos/ros/")
+    continue()
+  endif()
+  file(STRINGS ${f} hits REGEX "${pattern}")
+  foreach(h ${hits})
+    string(APPEND bad "\n  ${f}: ${h}")
+  endforeach()
+endforeach()
+if(bad)
+  message(FATAL_ERROR "the ROS-free core includes ROS headers:${bad}")
+endif()
+message(STATUS "insmos core is ROS-free (${ROOT})")
+]=])
+
+if(INSMOS_ROS)
+  if(CATKIN_ENABLE_TESTING AND INSMOS_TEST_SOURCES)
+    catkin_add_gtest(insmos_core_tests ${INSMOS_TEST_SOURCES})
+    if(TARGET insmos_core_tests)
+      insmos_configure_tests(insmos_core_tests)
+    endif()
+  endif()
+  if(CATKIN_ENABLE_TESTING)
+    add_test(NAME insmos_core_is_ros_free
+      COMMAND ${CMAKE_COMMAND} -DROOT=${CMAKE_CURRENT_SOURCE_DIR} -P ${INSMOS_ROS_FREE_CHECK})
+  endif()
+elseif(INSMOS_BUILD_TESTS)
+  enable_testing()
+  find_package(GTest REQUIRED)
+  include(GoogleTest)
+  if(INSMOS_TEST_SOURCES)
+    add_executable(insmos_core_tests ${INSMOS_TEST_SOURCES})
+    target_link_libraries(insmos_core_tests GTest::gtest)
+    insmos_configure_tests(insmos_core_tests)
+    gtest_discover_tests(insmos_core_tests
+      DISCOVERY_MODE PRE_TEST
+      PROPERTIES SKIP_REGULAR_EXPRESSION "\\[  SKIPPED \\]")
+    # Same target name as catkin's, so `cmake --build <dir> --target tests` works in both modes.
+    add_custom_target(tests DEPENDS insmos_core_tests)
+  endif()
+  add_test(NAME insmos_core_is_ros_free
+    COMMAND ${CMAKE_COMMAND} -DROOT=${CMAKE_CURRENT_SOURCE_DIR} -P ${INSMOS_ROS_FREE_CHECK})
+endif()
+
+# ---------------------------------------------------------------- install
+if(INSMOS_ROS)
+  install(TARGETS insmos_core ${INSMOS_ROS_TARGETS} ${INSMOS_TOOL_TARGETS}
+    ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
+    LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
+    RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
+  install(DIRECTORY include/insmos/ DESTINATION ${CATKIN_PACKAGE_INCLUDE_DESTINATION})
+  install(FILES nodelet_plugins.xml DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION})
+  foreach(dir launch config models scripts)
+    if(IS_DIRECTORY ${CMAKE_CURRENT_SOURCE_DIR}/${dir})
+      install(DIRECTORY ${dir}/ DESTINATION ${CATKIN_PACKAGE_SHARE_DESTINATION}/${dir}
+        USE_SOURCE_PERMISSIONS)
+    endif()
+  endforeach()
+else()
+  include(GNUInstallDirs)
+  install(TARGETS insmos_core ${INSMOS_TOOL_TARGETS}
+    ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
+    LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR}
+    RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+  install(DIRECTORY include/insmos/ DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/insmos)
+endif()
