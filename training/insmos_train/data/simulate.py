@@ -1,0 +1,239 @@
+"""LiDAR sequence simulator: ray-cast spinning LiDAR scans of simulated streets, in the SemanticKITTI layout.
+
+``simulate_sequence`` builds a scenario (roads, buildings, vegetation, street furniture, parked
+cars and bicycles, standing people; traffic of cars, cyclists and pedestrians with the ego vehicle
+among them), runs the traffic at 20 Hz, and ray-casts one scan every 0.1 s from the ego's LiDAR::
+
+    out_dir/sequences/<seq>/velodyne/NNNNNN.bin   float32 x, y, z, intensity (sensor frame)
+                           labels/NNNNNN.label    semantic | instance << 16 (SemanticKITTI ids)
+                           boxes/NNNNNN.txt       ground-truth boxes of the visible Car/Pedestrian/Cyclist
+                           poses.txt calib.txt times.txt
+
+Random streams are keyed by (seed, purpose[, scan]) so the output is byte-identical for the same
+arguments. The pieces live in sim_sensors (profiles), sim_geometry (paths), sim_world (ground,
+labels), sim_objects (shapes), sim_raycast (culling and intersections), sim_traffic (motion) and
+sim_scenes (scenarios). docs/SIMULATOR.md describes what is simulated.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path as FsPath
+
+import numpy as np
+
+from . import boxes as box_io
+from . import kitti
+from .sim_geometry import pose_matrix, rot_z
+from .sim_objects import car_parts, cyclist_parts, person_parts
+from .sim_raycast import PartSet, RangeImage, cast_parts
+from .sim_scenes import SCENARIO_BUILDERS, SCENARIOS
+from .sim_sensors import PROFILES, SENSORS, LidarProfile, get_profile
+from .sim_traffic import CYCLIST, PEDESTRIAN, simulate_traffic
+from .sim_world import (BICYCLIST, CAR, MOVING_ID, OUTLIER, PERSON, UNLABELED, World)
+
+__all__ = ["simulate_sequence", "SENSORS", "SCENARIOS", "PROFILES", "SCAN_PERIOD"]
+
+SCAN_PERIOD = 0.1  # 10 Hz
+_SEMANTIC_OF_KIND = {"vehicle": CAR, PEDESTRIAN: PERSON, CYCLIST: BICYCLIST}
+_BOX_CLASS = {CAR: box_io.CAR, PERSON: box_io.PEDESTRIAN, BICYCLIST: box_io.CYCLIST}
+
+# Random stream keys.
+_SCENE, _TRAFFIC, _SENSOR_CAL, _SCAN = 0, 1, 2, 3
+
+# Sensor effects.
+SPURIOUS_RATE = 1e-3  # share of rays without a return that report a spurious near return (dust, rain)
+MIXED_PIXEL_PROB = 0.2  # chance that a ray at a depth edge returns a range between the two surfaces
+WEAK_RETURN_REFERENCE = 0.3  # reflectivity x incidence at which a target is seen to max range
+
+
+def simulate_sequence(out_dir, sequence="00", scans=200, seed=1, sensor="hdl64", scenario="urban",
+                      progress=True) -> FsPath:
+    """Simulate ``scans`` scans into ``out_dir/sequences/<sequence>/``; returns that folder."""
+    if scenario not in SCENARIO_BUILDERS:
+        raise ValueError(f"unknown scenario {scenario!r}; choose one of {', '.join(SCENARIOS)}")
+    if scans < 1:
+        raise ValueError("scans must be at least 1")
+    profile = get_profile(sensor)
+    seq_dir = FsPath(out_dir) / "sequences" / str(sequence)
+    started = time.perf_counter()
+
+    times = np.arange(scans) * SCAN_PERIOD
+    scene = SCENARIO_BUILDERS[scenario](np.random.default_rng([seed, _SCENE]), scans * SCAN_PERIOD)
+    tracks = simulate_traffic(scene.agents, scene.sources, times, np.random.default_rng([seed, _TRAFFIC]),
+                              warmup=scene.warmup)
+    renderer = ScanRenderer(profile, scene.world, tracks, np.random.default_rng([seed, _SENSOR_CAL]))
+    if progress:
+        print(f"simulate: {scenario} with {sensor}, {len(scene.world.parts)} static parts, "
+              f"{len(tracks) - 1} agents, scene ready in {time.perf_counter() - started:.1f} s", file=sys.stderr)
+
+    for i in range(scans):
+        scan = renderer.render(i, np.random.default_rng([seed, _SCAN, i]))
+        name = f"{i:06d}"
+        kitti.write_scan(seq_dir / "velodyne" / f"{name}.bin", scan.points)
+        kitti.write_label(seq_dir / "labels" / f"{name}.label", scan.semantic, scan.instance)
+        box_io.write_boxes(seq_dir / "boxes" / f"{name}.txt", scan.boxes, scan.box_labels,
+                           np.ones(len(scan.boxes)), scan.box_moving)
+        if progress and (i + 1) % 10 == 0 or progress and i + 1 == scans:
+            elapsed = time.perf_counter() - started
+            print(f"simulate: {i + 1}/{scans} scans, {len(scan.points)} points, {elapsed:.1f} s", file=sys.stderr)
+
+    kitti.write_calib(seq_dir / "calib.txt")
+    kitti.write_poses(seq_dir / "poses.txt", renderer.lidar_poses, kitti.KITTI_TR)
+    kitti.write_times(seq_dir / "times.txt", times)
+    return seq_dir
+
+
+class Scan:
+    def __init__(self, points, semantic, instance, boxes, box_labels, box_moving):
+        self.points, self.semantic, self.instance = points, semantic, instance
+        self.boxes, self.box_labels, self.box_moving = boxes, box_labels, box_moving
+
+
+class ScanRenderer:
+    """Ray-casts the world as seen from the ego's LiDAR at each scan."""
+
+    def __init__(self, profile: LidarProfile, world: World, tracks: list, calibration_rng: np.random.Generator):
+        self.profile = profile
+        self.world = world
+        self.ego = tracks[0]
+        self.others = tracks[1:]
+        self.directions = profile.ray_directions()
+        self.elevations = profile.elevations
+        # Every laser has its own gain: the rings differ slightly in intensity, as in real scans.
+        self.beam_gain = calibration_rng.uniform(0.85, 1.15, profile.beams).astype(np.float32)
+        parts = world.parts
+        self._static_xy = parts.centre[:, :2]
+        self._static_reach = np.linalg.norm(parts.half, axis=1)
+        self._car_parts = {}
+        self.lidar_poses = np.stack([self.lidar_pose(i) for i in range(len(self.ego.x))])
+
+    def lidar_pose(self, i: int) -> np.ndarray:
+        return pose_matrix(self.ego.x[i], self.ego.y[i], self.profile.mount_height, self.ego.heading[i])
+
+    # ------------------------------------------------------------ the scene at scan i
+    def _agent_parts(self, track, i: int, semantic: int) -> PartSet:
+        agent = track.agent
+        moving = track.moving(i)
+        if agent.kind == PEDESTRIAN:
+            m = agent.model
+            phase = 2 * math.pi * track.travelled[i] / m["step"]
+            local = person_parts(m["height"], phase, m["stride"] if moving else 0.0)
+        elif agent.kind == CYCLIST:
+            local = cyclist_parts(2 * math.pi * track.travelled[i] / 4.5)
+        else:
+            if agent.instance not in self._car_parts:
+                self._car_parts[agent.instance] = car_parts(agent.model["shape"])
+            local = self._car_parts[agent.instance]
+        label = MOVING_ID[semantic] if moving else semantic
+        return local.with_identity(label, agent.instance)
+
+    def _visible_agents(self, i: int, sensor_xy: np.ndarray):
+        reach = self.profile.max_range + 5.0
+        return [t for t in self.others if t.active[i]
+                and math.hypot(t.x[i] - sensor_xy[0], t.y[i] - sensor_xy[1]) < reach]
+
+    def render(self, i: int, rng: np.random.Generator) -> Scan:
+        prof = self.profile
+        pose = self.lidar_pose(i)
+        rot, origin = pose[:3, :3], pose[:3, 3]
+        to_sensor_rot, to_sensor_t = rot.T, -rot.T @ origin
+
+        image = RangeImage(prof.beams, prof.columns)
+        world_dirs = self.directions.reshape(-1, 3) @ rot.T
+        self.world.cast_ground(image, origin, world_dirs, prof.max_range)
+
+        near = np.hypot(*(self._static_xy - origin[:2]).T) < prof.max_range + self._static_reach
+        static = self.world.parts.subset(np.flatnonzero(near)).transformed(to_sensor_rot, to_sensor_t)
+
+        agents = self._visible_agents(i, origin[:2])
+        ground_z = self.world.ground_height(np.array([t.x[i] for t in agents]), np.array([t.y[i] for t in agents])) \
+            if agents else np.zeros(0)
+        dynamic = []
+        for track, z in zip(agents, ground_z):
+            semantic = _SEMANTIC_OF_KIND[track.agent.kind]
+            local = self._agent_parts(track, i, semantic)
+            world_rot = rot_z(track.heading[i])
+            placed = local.transformed(to_sensor_rot @ world_rot,
+                                       to_sensor_rot @ np.array([track.x[i], track.y[i], z]) + to_sensor_t)
+            dynamic.append(placed)
+        parts = PartSet.concat([static] + dynamic)
+        cast_parts(image, parts, self.directions, self.elevations, prof.max_range, rng)
+
+        points, semantic, instance = self._returns(image, rng)
+        boxes, labels, moving = self._boxes(i, instance, agents, ground_z, to_sensor_rot, to_sensor_t)
+        return Scan(points, semantic, instance, boxes, labels, moving)
+
+    # ------------------------------------------------------------ sensor effects
+    def _returns(self, image: RangeImage, rng: np.random.Generator):
+        """Turn the z-buffer into returns: weak-target and random dropouts, mixed pixels at depth
+        edges, spurious returns, range noise, intensity."""
+        prof = self.profile
+        n = image.range.size
+        t = image.range.astype(np.float64)
+        semantic = image.semantic.copy()
+        instance = image.instance.copy()
+        hit = np.isfinite(t) & (t <= prof.max_range) & (t >= prof.min_range)
+
+        # A dark target at grazing incidence is seen only up to a shorter range.
+        strength = image.reflectivity * (0.3 + 0.7 * image.cos_incidence)
+        reach = prof.max_range * np.clip(np.sqrt(strength / WEAK_RETURN_REFERENCE), 0.1, 1.0)
+        p_far = np.clip((t - 0.8 * reach) / (0.2 * reach), 0.0, 1.0)
+        p_drop = np.clip(prof.dropout + image.no_return + p_far, 0.0, 1.0)
+        hit &= rng.random(n) >= p_drop
+
+        # Mixed pixels: a beam straddling a depth edge reports a range in between (left unlabeled).
+        grid = np.where(hit, t, np.inf).reshape(prof.beams, prof.columns)
+        a, b = grid[:, :-1], grid[:, 1:]
+        with np.errstate(invalid="ignore"):
+            edge = np.isfinite(a) & np.isfinite(b) & (np.abs(a - b) > np.maximum(1.0, 0.05 * np.minimum(a, b)))
+        edge &= rng.random(edge.shape) < MIXED_PIXEL_PROB
+        rows, cols = np.nonzero(edge)
+        far_cols = np.where(a[rows, cols] > b[rows, cols], cols, cols + 1)
+        far = rows * prof.columns + far_cols
+        near_t = np.minimum(a[rows, cols], b[rows, cols])
+        far_t = np.maximum(a[rows, cols], b[rows, cols])
+        t[far] = near_t + rng.uniform(0.1, 0.9, len(far)) * (far_t - near_t)
+        semantic[far], instance[far] = UNLABELED, 0
+
+        # Spurious returns on rays that saw nothing (labelled outlier).
+        empty = np.flatnonzero(~hit)
+        spurious = empty[rng.random(len(empty)) < SPURIOUS_RATE]
+        t[spurious] = rng.uniform(prof.min_range, 25.0, len(spurious))
+        semantic[spurious], instance[spurious] = OUTLIER, 0
+        hit[spurious] = True
+
+        index = np.flatnonzero(hit)
+        ranges = t[index] + rng.normal(0.0, prof.range_noise, len(index))
+        xyz = self.directions.reshape(-1, 3)[index] * ranges[:, None]
+        beam = index // prof.columns
+        intensity = (image.reflectivity[index] * self.beam_gain[beam] * (0.25 + 0.75 * image.cos_incidence[index])
+                     * (1.0 - 0.25 * ranges / prof.max_range))
+        intensity[np.isin(index, spurious)] = rng.uniform(0.0, 0.05, np.isin(index, spurious).sum())
+        intensity = np.clip(intensity + rng.normal(0.0, 0.02, len(index)), 0.0, 1.0)
+        points = np.column_stack([xyz, intensity]).astype(np.float32)
+        return points, semantic[index], instance[index]
+
+    # ------------------------------------------------------------ ground truth boxes
+    def _boxes(self, i, instance, agents, ground_z, to_sensor_rot, to_sensor_t):
+        seen = set(np.unique(instance[instance > 0]).tolist())
+        ego_yaw = self.ego.heading[i]
+        rows, labels, moving = [], [], []
+
+        def add(semantic, x, y, z, yaw, dims, is_moving):
+            centre = to_sensor_rot @ np.array([x, y, z + dims[2] / 2]) + to_sensor_t
+            rows.append([*centre, *dims, box_io.normalize_half_pi(yaw - ego_yaw)])
+            labels.append(_BOX_CLASS[semantic])
+            moving.append(is_moving)
+
+        for obj in self.world.static_objects:
+            if obj.instance in seen and obj.semantic in _BOX_CLASS:
+                add(obj.semantic, obj.x, obj.y, obj.z, obj.yaw, obj.dims, False)
+        for track, z in zip(agents, ground_z):
+            agent = track.agent
+            if agent.instance not in seen:
+                continue
+            dims = agent.model["shape"].box_dims if "shape" in agent.model else agent.model["box"]
+            add(_SEMANTIC_OF_KIND[agent.kind], track.x[i], track.y[i], z, track.heading[i], dims, track.moving(i))
+        return np.array(rows, np.float64).reshape(-1, 7), np.array(labels, np.int64), np.array(moving, bool)
