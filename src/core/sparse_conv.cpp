@@ -1,0 +1,544 @@
+// Sparse convolution kernels (docs/KERNELS.md).
+//
+// Default algorithm (kTiles): output rows are cut into fixed tiles (KernelMap::tile_rows). A task
+// is one tile: an accumulator of tile_rows × c_out floats stays in L1/L2, and for every tap
+// k = 0 … K−1 in order the tile's pairs of that tap (one contiguous range of the CSR list) are
+// processed by a register-blocked micro-kernel: R gathered input rows at a time, a column block
+// of 8·NV outputs, acc[o] += Σ_c in[i][c] · W[k][c][:] as a chain of FMAs over c. Then the
+// epilogue (bias, residual, ReLU) writes each output row once. The tile, not the thread, is the
+// unit of work, so the result does not depend on the thread count.
+//
+// The micro-kernel is compiled three times (generic x86-64/SSE2 or whatever the build targets,
+// AVX2+FMA, AVX-512VL) and picked at run time, so a build without -march=native still runs the
+// AVX2/AVX-512 code on CPUs that have it. It uses GCC/Clang vector extensions and no Eigen, so
+// no Eigen symbol is ever compiled for a foreign target.
+#include "insmos/sparse_conv.hpp"
+
+#include <algorithm>
+#include <atomic>
+#include <cmath>
+#include <cstring>
+#include <stdexcept>
+#include <string>
+
+#include "insmos/kernel_isa.hpp"
+
+#if defined(__GNUC__) && (defined(__x86_64__) || defined(__i386__))
+#define INSMOS_X86_DISPATCH 1
+#define INSMOS_TARGET_AVX2 __attribute__((target("avx2,fma")))
+#define INSMOS_TARGET_AVX512 __attribute__((target("avx512f,avx512vl,avx2,fma")))
+#else
+#define INSMOS_X86_DISPATCH 0
+#endif
+#define INSMOS_INLINE inline __attribute__((always_inline))
+
+// The 32-byte vector helpers below are always inlined: no vector crosses a call boundary, so the
+// "AVX vector return without AVX enabled changes the ABI" note does not apply.
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic ignored "-Wpsabi"
+#endif
+
+namespace insmos {
+
+// ---------------------------------------------------------------- ISA selection
+namespace {
+std::atomic<int> g_isa_override{-1};  // -1: auto
+
+KernelIsa detect_isa() {
+#if INSMOS_X86_DISPATCH
+  __builtin_cpu_init();
+  if (__builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl") && __builtin_cpu_supports("fma"))
+    return KernelIsa::kAvx512;
+  if (__builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma")) return KernelIsa::kAvx2;
+#endif
+  return KernelIsa::kGeneric;
+}
+}  // namespace
+
+KernelIsa best_kernel_isa() {
+  static const KernelIsa best = detect_isa();
+  return best;
+}
+
+KernelIsa kernel_isa() {
+  const int o = g_isa_override.load(std::memory_order_relaxed);
+  return o < 0 ? best_kernel_isa() : static_cast<KernelIsa>(o);
+}
+
+bool set_kernel_isa(KernelIsa isa) {
+  if (static_cast<int>(isa) > static_cast<int>(best_kernel_isa())) return false;
+  g_isa_override.store(static_cast<int>(isa), std::memory_order_relaxed);
+  return true;
+}
+
+void reset_kernel_isa() { g_isa_override.store(-1, std::memory_order_relaxed); }
+
+const char* kernel_isa_name(KernelIsa isa) {
+  switch (isa) {
+    case KernelIsa::kGeneric: return "generic";
+    case KernelIsa::kAvx2: return "avx2";
+    case KernelIsa::kAvx512: return "avx512";
+  }
+  return "?";
+}
+
+// ---------------------------------------------------------------- weights
+ConvWeight::ConvWeight(int volume_, int c_in_, int c_out_, std::vector<float> weight_, std::vector<float> bias_)
+    : volume(volume_), c_in(c_in_), c_out(c_out_), weight(std::move(weight_)), bias(std::move(bias_)) {
+  if (volume < 1 || c_in < 1 || c_out < 1) throw std::invalid_argument("ConvWeight: sizes must be >= 1");
+  if (weight.size() != static_cast<size_t>(volume) * c_in * c_out)
+    throw std::invalid_argument("ConvWeight: weight has " + std::to_string(weight.size()) + " values, expected " +
+                                std::to_string(static_cast<size_t>(volume) * c_in * c_out) + " [" +
+                                std::to_string(volume) + ", " + std::to_string(c_in) + ", " + std::to_string(c_out) +
+                                "]");
+  if (!bias.empty() && bias.size() != static_cast<size_t>(c_out))
+    throw std::invalid_argument("ConvWeight: bias has " + std::to_string(bias.size()) + " values, expected " +
+                                std::to_string(c_out));
+}
+
+void ConvWeight::fold_batch_norm(const std::vector<float>& gamma, const std::vector<float>& beta,
+                                 const std::vector<float>& mean, const std::vector<float>& var, float eps) {
+  const size_t C = static_cast<size_t>(c_out);
+  if (gamma.size() != C || beta.size() != C || mean.size() != C || var.size() != C)
+    throw std::invalid_argument("fold_batch_norm: BatchNorm parameters must have c_out values");
+  if (bias.empty()) bias.assign(C, 0.0f);
+  for (size_t c = 0; c < C; ++c) {
+    const float scale = gamma[c] / std::sqrt(var[c] + eps);
+    for (size_t r = 0; r < static_cast<size_t>(volume) * c_in; ++r) weight[r * C + c] *= scale;
+    bias[c] = (bias[c] - mean[c]) * scale + beta[c];
+  }
+}
+
+// ---------------------------------------------------------------- the tile kernels
+namespace {
+
+typedef float v8 __attribute__((vector_size(32)));
+typedef float v8u __attribute__((vector_size(32), aligned(4)));
+
+INSMOS_INLINE v8 load8(const float* p) { return *reinterpret_cast<const v8u*>(p); }
+INSMOS_INLINE void store8(float* p, const v8& v) { *reinterpret_cast<v8u*>(p) = v; }
+
+struct TileJob {
+  const float* in = nullptr;
+  int ci = 0;
+  const float* w = nullptr;  // [K][ci][co]
+  int co = 0;
+  const float* bias = nullptr;
+  const float* residual = nullptr;  // n_out × co
+  bool relu = false;
+  float* out = nullptr;  // n_out × co
+  const KernelPair* pairs = nullptr;
+  const int64_t* tile_begin = nullptr;  // null: identity pairs (linear)
+  int K = 1;
+  int tile_rows = 64;
+  int64_t n_out = 0;
+  int nv = 1;  // 8-float vectors per column block
+};
+
+/// R pairs: acc[out_r - r0][0:8NV] += in[in_r][:] · w[:, 0:8NV] (w row stride ldw).
+template <int NV, int R>
+INSMOS_INLINE void micro(const float* __restrict in, int ci, const float* __restrict w, int ldw,
+                         const KernelPair* pr, float* acc, int ldacc, int64_t r0) {
+  const float* a[R];
+  float* o[R];
+  for (int r = 0; r < R; ++r) {
+    a[r] = in + static_cast<int64_t>(pr[r].in) * ci;
+    o[r] = acc + (pr[r].out - r0) * ldacc;
+  }
+  v8 c[R][NV];
+  for (int r = 0; r < R; ++r)
+    for (int v = 0; v < NV; ++v) c[r][v] = load8(o[r] + 8 * v);
+  for (int j = 0; j < ci; ++j) {
+    const float* wr = w + static_cast<int64_t>(j) * ldw;
+    v8 wv[NV];
+    for (int v = 0; v < NV; ++v) wv[v] = load8(wr + 8 * v);
+    for (int r = 0; r < R; ++r) {
+      const float s = a[r][j];
+      for (int v = 0; v < NV; ++v) c[r][v] += s * wv[v];
+    }
+  }
+  for (int r = 0; r < R; ++r)
+    for (int v = 0; v < NV; ++v) store8(o[r] + 8 * v, c[r][v]);
+}
+
+/// All pairs of one (tile, tap): groups of R, the rest with R/2, R/4, …, 1.
+template <int NV, int R>
+INSMOS_INLINE void tap_group(const float* in, int ci, const float* w, int ldw, const KernelPair* pr, int64_t np,
+                             float* acc, int ldacc, int64_t r0) {
+  int64_t p = 0;
+  for (; p + R <= np; p += R) micro<NV, R>(in, ci, w, ldw, pr + p, acc, ldacc, r0);
+  if constexpr (R > 1) {
+    if (p < np) tap_group<NV, R / 2>(in, ci, w, ldw, pr + p, np - p, acc, ldacc, r0);
+  }
+}
+
+/// Epilogue of rows [r0, r0 + nr): out = act(acc + bias + residual).
+INSMOS_INLINE void epilogue(const TileJob& j, int64_t r0, int64_t nr, const float* acc) {
+  const int co = j.co;
+  for (int64_t r = 0; r < nr; ++r) {
+    const float* a = acc + r * co;
+    float* o = j.out + (r0 + r) * co;
+    const float* res = j.residual ? j.residual + (r0 + r) * co : nullptr;
+    for (int c = 0; c < co; ++c) {
+      float v = a[c];
+      if (j.bias) v += j.bias[c];
+      if (res) v += res[c];
+      if (j.relu) v = v > 0.0f ? v : 0.0f;
+      o[c] = v;
+    }
+  }
+}
+
+template <int NV, int R>
+INSMOS_INLINE void tile_body(const TileJob& j, int64_t t, float* acc, KernelPair* ident) {
+  const int64_t r0 = t * j.tile_rows;
+  const int64_t nr = std::min<int64_t>(j.tile_rows, j.n_out - r0);
+  const int co = j.co;
+  for (int64_t x = 0; x < nr * co; ++x) acc[x] = 0.0f;
+  const int64_t wstride = static_cast<int64_t>(j.ci) * co;
+  for (int k = 0; k < j.K; ++k) {
+    const KernelPair* pr;
+    int64_t np;
+    if (j.tile_begin) {
+      const int64_t p0 = j.tile_begin[t * j.K + k], p1 = j.tile_begin[(t + 1) * j.K + k];
+      pr = j.pairs + p0;
+      np = p1 - p0;
+    } else {
+      for (int64_t r = 0; r < nr; ++r) ident[r] = KernelPair{static_cast<int32_t>(r0 + r), static_cast<int32_t>(r0 + r)};
+      pr = ident;
+      np = nr;
+    }
+    if (np == 0) continue;
+    const float* wk = j.w + k * wstride;
+    for (int cb = 0; cb < co; cb += 8 * NV) tap_group<NV, R>(j.in, j.ci, wk + cb, co, pr, np, acc + cb, co, r0);
+  }
+  epilogue(j, r0, nr, acc);
+}
+
+template <int R1, int R2, int R3, int R4>
+INSMOS_INLINE void tile_dispatch(const TileJob& j, int64_t t, float* acc, KernelPair* ident) {
+  switch (j.nv) {
+    case 1: tile_body<1, R1>(j, t, acc, ident); break;
+    case 2: tile_body<2, R2>(j, t, acc, ident); break;
+    case 3: tile_body<3, R3>(j, t, acc, ident); break;
+    default: tile_body<4, R4>(j, t, acc, ident); break;
+  }
+}
+
+using TileFn = void (*)(const TileJob&, int64_t, float*, KernelPair*);
+
+// Rows per register block: generic (16 xmm, a v8 is two of them), AVX2 (16 ymm), AVX-512VL (32 ymm).
+void tile_generic(const TileJob& j, int64_t t, float* acc, KernelPair* ident) { tile_dispatch<4, 2, 1, 1>(j, t, acc, ident); }
+#if INSMOS_X86_DISPATCH
+INSMOS_TARGET_AVX2 void tile_avx2(const TileJob& j, int64_t t, float* acc, KernelPair* ident) {
+  tile_dispatch<8, 4, 3, 2>(j, t, acc, ident);
+}
+INSMOS_TARGET_AVX512 void tile_avx512(const TileJob& j, int64_t t, float* acc, KernelPair* ident) {
+  tile_dispatch<8, 8, 6, 4>(j, t, acc, ident);
+}
+#endif
+
+TileFn tile_fn() {
+#if INSMOS_X86_DISPATCH
+  switch (kernel_isa()) {
+    case KernelIsa::kAvx512: return tile_avx512;
+    case KernelIsa::kAvx2: return tile_avx2;
+    default: break;
+  }
+#endif
+  return tile_generic;
+}
+
+/// Vectors (of 8) per column block: the widest of 4, 3, 2, 1 that divides c_out / 8.
+int column_vectors(int co) {
+  const int n8 = co / 8;
+  for (int nv : {4, 3, 2})
+    if (n8 % nv == 0) return nv;
+  return 1;
+}
+
+void run_tiles(const TileJob& job, int64_t n_tiles, ThreadPool* pool) {
+  const TileFn fn = tile_fn();
+  const int nw = pool_size(pool);
+  std::vector<std::vector<float>> acc(nw);
+  std::vector<std::vector<KernelPair>> ident(nw);
+  auto body = [&](int64_t t, int worker) {
+    auto& a = acc[worker];
+    if (a.empty()) a.resize(static_cast<size_t>(job.tile_rows) * job.co);
+    auto& id = ident[worker];
+    if (!job.tile_begin && id.empty()) id.resize(static_cast<size_t>(job.tile_rows));
+    fn(job, t, a.data(), id.data());
+  };
+  if (pool)
+    pool->parallel_for(n_tiles, body);
+  else
+    for (int64_t t = 0; t < n_tiles; ++t) body(t, 0);
+}
+
+// ---------------------------------------------------------------- Eigen-based alternatives
+using RowMat = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
+using ConstMapRM = Eigen::Map<const RowMat>;
+
+void epilogue_rows(const float* acc, int64_t r0, int64_t nr, int co, const float* bias, const float* residual,
+                   bool relu, float* out) {
+  for (int64_t r = 0; r < nr; ++r) {
+    const float* a = acc + r * co;
+    float* o = out + (r0 + r) * co;
+    const float* res = residual ? residual + (r0 + r) * co : nullptr;
+    for (int c = 0; c < co; ++c) {
+      float v = a[c];
+      if (bias) v += bias[c];
+      if (res) v += res[c];
+      if (relu) v = v > 0.0f ? v : 0.0f;
+      o[c] = v;
+    }
+  }
+}
+
+void run_tiles_eigen(const TileJob& j, int64_t n_tiles, ThreadPool* pool) {
+  const int nw = pool_size(pool);
+  struct Scratch {
+    RowMat acc, g, y;
+  };
+  std::vector<Scratch> scratch(nw);
+  const int ci = j.ci, co = j.co;
+  auto body = [&](int64_t t, int worker) {
+    Scratch& s = scratch[worker];
+    const int64_t r0 = t * j.tile_rows;
+    const int64_t nr = std::min<int64_t>(j.tile_rows, j.n_out - r0);
+    s.acc.setZero(nr, co);
+    for (int k = 0; k < j.K; ++k) {
+      int64_t p0 = 0, np = nr;
+      if (j.tile_begin) {
+        p0 = j.tile_begin[t * j.K + k];
+        np = j.tile_begin[(t + 1) * j.K + k] - p0;
+      }
+      if (np == 0) continue;
+      s.g.resize(np, ci);
+      for (int64_t p = 0; p < np; ++p) {
+        const int64_t row = j.tile_begin ? j.pairs[p0 + p].in : r0 + p;
+        std::memcpy(s.g.row(p).data(), j.in + row * ci, sizeof(float) * ci);
+      }
+      s.y.noalias() = s.g * ConstMapRM(j.w + static_cast<int64_t>(k) * ci * co, ci, co);
+      for (int64_t p = 0; p < np; ++p) {
+        const int64_t o = (j.tile_begin ? j.pairs[p0 + p].out : r0 + p) - r0;
+        s.acc.row(o) += s.y.row(p);
+      }
+    }
+    epilogue_rows(s.acc.data(), r0, nr, co, j.bias, j.residual, j.relu, j.out);
+  };
+  if (pool)
+    pool->parallel_for(n_tiles, body);
+  else
+    for (int64_t t = 0; t < n_tiles; ++t) body(t, 0);
+}
+
+void run_tap_gemm(const KernelMap& map, const TileJob& j, ThreadPool* pool) {
+  const int ci = j.ci, co = j.co;
+  RowMat full = RowMat::Zero(map.n_out, co);
+  const int nw = pool_size(pool);
+  std::vector<RowMat> g(nw), y(nw);
+  constexpr int64_t kChunk = 1024;  // fixed: the result does not depend on the thread count
+  for (int k = 0; k < map.volume; ++k) {
+    const KernelPair* pr = map.tap(k);
+    const ConstMapRM wk(j.w + static_cast<int64_t>(k) * ci * co, ci, co);
+    parallel_ranges(pool, map.tap_pairs(k), kChunk, [&](int64_t b, int64_t e, int worker) {
+      RowMat& G = g[worker];
+      RowMat& Y = y[worker];
+      G.resize(e - b, ci);
+      for (int64_t p = b; p < e; ++p) std::memcpy(G.row(p - b).data(), j.in + int64_t(pr[p].in) * ci, sizeof(float) * ci);
+      Y.noalias() = G * wk;
+      for (int64_t p = b; p < e; ++p) full.row(pr[p].out) += Y.row(p - b);
+    });
+  }
+  parallel_ranges(pool, map.n_out, 4096, [&](int64_t b, int64_t e, int) {
+    epilogue_rows(full.data() + b * co, b, e - b, co, j.bias, j.residual, j.relu, j.out);
+  });
+}
+
+void check_epilogue(const Epilogue& epi, int64_t n_out, int co) {
+  if (epi.residual && (epi.residual->rows() != n_out || epi.residual->cols() != co))
+    throw std::invalid_argument("residual is " + std::to_string(epi.residual->rows()) + " x " +
+                                std::to_string(epi.residual->cols()) + ", expected " + std::to_string(n_out) + " x " +
+                                std::to_string(co));
+}
+
+}  // namespace
+
+// ---------------------------------------------------------------- public entry points
+void apply_kernel_map(const KernelMap& map, const FeatureMatrix& in, const ConvWeight& w, const Epilogue& epi,
+                      FeatureMatrix& out, ThreadPool* pool, ConvAlgorithm algo) {
+  if (w.volume != map.volume)
+    throw std::invalid_argument("weight has " + std::to_string(w.volume) + " taps, the kernel map " +
+                                std::to_string(map.volume));
+  if (in.rows() != map.n_in)
+    throw std::invalid_argument("input has " + std::to_string(in.rows()) + " rows, the kernel map expects " +
+                                std::to_string(map.n_in));
+  if (in.cols() != w.c_in)
+    throw std::invalid_argument("input has " + std::to_string(in.cols()) + " channels, the weight expects " +
+                                std::to_string(w.c_in));
+  check_epilogue(epi, map.n_out, w.c_out);
+  if (epi.residual == &out) throw std::invalid_argument("the residual must not be the output matrix");
+  out.resize(map.n_out, w.c_out);
+  if (map.n_out == 0) return;
+  if (&in == &out) throw std::invalid_argument("apply_kernel_map cannot run in place");
+
+  TileJob job;
+  job.in = in.data();
+  job.ci = w.c_in;
+  job.w = w.weight.data();
+  job.co = w.c_out;
+  job.bias = w.has_bias() ? w.bias.data() : nullptr;
+  job.residual = epi.residual ? epi.residual->data() : nullptr;
+  job.relu = epi.relu;
+  job.out = out.data();
+  job.pairs = map.pairs.data();
+  job.tile_begin = map.tile_begin.data();
+  job.K = map.volume;
+  job.tile_rows = map.tile_rows;
+  job.n_out = map.n_out;
+  job.nv = column_vectors(w.c_out);
+
+  if (algo == ConvAlgorithm::kAuto) algo = w.c_out % 8 == 0 ? ConvAlgorithm::kTiles : ConvAlgorithm::kTilesEigen;
+  switch (algo) {
+    case ConvAlgorithm::kTiles:
+      if (w.c_out % 8) throw std::invalid_argument("ConvAlgorithm::kTiles needs c_out % 8 == 0");
+      run_tiles(job, map.num_tiles(), pool);
+      break;
+    case ConvAlgorithm::kTilesEigen: run_tiles_eigen(job, map.num_tiles(), pool); break;
+    case ConvAlgorithm::kTapGemm: run_tap_gemm(map, job, pool); break;
+    default: throw std::invalid_argument("unknown ConvAlgorithm");
+  }
+}
+
+FeatureMatrix apply_kernel_map(const KernelMap& map, const FeatureMatrix& in, const ConvWeight& w, const Epilogue& epi,
+                               ThreadPool* pool, ConvAlgorithm algo) {
+  FeatureMatrix out;
+  apply_kernel_map(map, in, w, epi, out, pool, algo);
+  return out;
+}
+
+FeatureMatrix linear(const FeatureMatrix& in, const ConvWeight& w, const Epilogue& epi, ThreadPool* pool) {
+  if (w.volume != 1) throw std::invalid_argument("linear needs a 1-tap weight, got " + std::to_string(w.volume));
+  if (in.cols() != w.c_in)
+    throw std::invalid_argument("input has " + std::to_string(in.cols()) + " channels, the weight expects " +
+                                std::to_string(w.c_in));
+  const int64_t n = in.rows();
+  check_epilogue(epi, n, w.c_out);
+  FeatureMatrix out(n, w.c_out);
+  if (n == 0) return out;
+  TileJob job;
+  job.in = in.data();
+  job.ci = w.c_in;
+  job.w = w.weight.data();
+  job.co = w.c_out;
+  job.bias = w.has_bias() ? w.bias.data() : nullptr;
+  job.residual = epi.residual ? epi.residual->data() : nullptr;
+  job.relu = epi.relu;
+  job.out = out.data();
+  job.tile_begin = nullptr;  // identity pairs
+  job.K = 1;
+  job.tile_rows = 256;
+  job.n_out = n;
+  job.nv = column_vectors(w.c_out);
+  const int64_t n_tiles = (n + job.tile_rows - 1) / job.tile_rows;
+  if (w.c_out % 8 == 0)
+    run_tiles(job, n_tiles, pool);
+  else
+    run_tiles_eigen(job, n_tiles, pool);
+  return out;
+}
+
+// ---------------------------------------------------------------- layers
+namespace {
+CoordinateManager& manager_of(const SparseTensor& x) {
+  if (!x.manager) throw std::invalid_argument("sparse tensor without a coordinate manager");
+  if (x.feats.rows() != x.manager->set(x.set_id).size())
+    throw std::invalid_argument("sparse tensor: feature rows differ from its sites");
+  return *x.manager;
+}
+}  // namespace
+
+SparseTensor subm_conv(const SparseTensor& x, const Kernel& kernel, const ConvWeight& w, const Epilogue& epi) {
+  CoordinateManager& m = manager_of(x);
+  const KernelMap& map = m.submanifold_map(x.set_id, kernel);
+  SparseTensor y(&m, x.set_id, FeatureMatrix());
+  apply_kernel_map(map, x.feats, w, epi, y.feats, m.pool());
+  return y;
+}
+
+SparseTensor strided_conv(const SparseTensor& x, const Kernel& kernel, const Vec4i& factor, const ConvWeight& w,
+                          const Epilogue& epi) {
+  CoordinateManager& m = manager_of(x);
+  const int out_id = m.strided_set(x.set_id, kernel, factor);
+  const KernelMap& map = m.kernel_map(x.set_id, out_id, kernel, m.set(x.set_id).stride);
+  SparseTensor y(&m, out_id, FeatureMatrix());
+  apply_kernel_map(map, x.feats, w, epi, y.feats, m.pool());
+  return y;
+}
+
+SparseTensor transposed_conv(const SparseTensor& x, int target_set, const Kernel& kernel, const ConvWeight& w,
+                             const Epilogue& epi) {
+  CoordinateManager& m = manager_of(x);
+  const KernelMap& map = m.transposed_map(x.set_id, target_set, kernel);
+  SparseTensor y(&m, target_set, FeatureMatrix());
+  apply_kernel_map(map, x.feats, w, epi, y.feats, m.pool());
+  return y;
+}
+
+SparseTensor linear(const SparseTensor& x, const ConvWeight& w, const Epilogue& epi) {
+  CoordinateManager& m = manager_of(x);
+  return x.replace(linear(x.feats, w, epi, m.pool()));
+}
+
+SparseTensor basic_block(const SparseTensor& x, const Kernel& kernel, const ConvWeight& conv1, const ConvWeight& conv2,
+                         const ConvWeight* shortcut) {
+  CoordinateManager& m = manager_of(x);
+  if (!shortcut && conv2.c_out != x.channels())
+    throw std::invalid_argument("basic_block without a shortcut conv needs c_in == c_out");
+  const KernelMap& map = m.submanifold_map(x.set_id, kernel);
+  FeatureMatrix h, out;
+  apply_kernel_map(map, x.feats, conv1, Epilogue{true, nullptr}, h, m.pool());
+  if (shortcut) {
+    const FeatureMatrix s = linear(x.feats, *shortcut, Epilogue{}, m.pool());
+    apply_kernel_map(map, h, conv2, Epilogue{true, &s}, out, m.pool());
+  } else {
+    apply_kernel_map(map, h, conv2, Epilogue{true, &x.feats}, out, m.pool());
+  }
+  return x.replace(std::move(out));
+}
+
+FeatureMatrix concat_features(const std::vector<const FeatureMatrix*>& parts) {
+  if (parts.empty()) return FeatureMatrix();
+  const int64_t n = parts.front()->rows();
+  int64_t cols = 0;
+  for (const FeatureMatrix* p : parts) {
+    if (p->rows() != n) throw std::invalid_argument("concat_features: row counts differ");
+    cols += p->cols();
+  }
+  FeatureMatrix out(n, cols);
+  int64_t c0 = 0;
+  for (const FeatureMatrix* p : parts) {
+    out.middleCols(c0, p->cols()) = *p;
+    c0 += p->cols();
+  }
+  return out;
+}
+
+FeatureMatrix concat_features(std::initializer_list<const FeatureMatrix*> parts) {
+  return concat_features(std::vector<const FeatureMatrix*>(parts));
+}
+
+SparseTensor concat(std::initializer_list<const SparseTensor*> parts) {
+  if (parts.size() == 0) throw std::invalid_argument("concat of no tensors");
+  const SparseTensor* first = *parts.begin();
+  std::vector<const FeatureMatrix*> f;
+  for (const SparseTensor* p : parts) {
+    if (p->manager != first->manager || p->set_id != first->set_id)
+      throw std::invalid_argument("concatenated sparse tensors must share their sites");
+    f.push_back(&p->feats);
+  }
+  return first->replace(concat_features(f));
+}
+
+}  // namespace insmos
