@@ -16,6 +16,13 @@ from .sim_raycast import BOX, CYLINDER, ELLIPSOID, PartSet, make_parts
 from .sim_world import BUILDING, FENCE, POLE, TRAFFIC_SIGN, TRUNK, VEGETATION
 
 _WHEEL_AXIS = rot_x(math.pi / 2)  # a cylinder's z axis turned onto the lateral (y) axis
+# Ground-truth boxes are as loose as annotated ones: this much beyond the object on each side and on
+# top (never below the ground), so that range noise does not push an object's points out of its box.
+BOX_MARGIN = 0.1
+
+
+def _box_dims(length: float, width: float, height: float) -> tuple:
+    return (length + 2 * BOX_MARGIN, width + 2 * BOX_MARGIN, height + BOX_MARGIN)
 
 
 def _limb(start, end, thickness, width=None) -> tuple:
@@ -52,7 +59,7 @@ class CarShape:
 
     @property
     def box_dims(self) -> tuple:
-        return (self.length + 0.04, self.width + 0.04, self.height + 0.02)
+        return _box_dims(self.length + 0.03, self.width, self.height)  # plates stick out 1.5 cm
 
 
 def random_car_shape(rng: np.random.Generator) -> CarShape:
@@ -96,9 +103,6 @@ def car_parts(shape: CarShape) -> PartSet:
 
 
 # ---------------------------------------------------------------- people
-PERSON_BOX_MARGIN = 0.08
-
-
 def person_parts(height: float, phase: float, stride: float) -> PartSet:
     """A person walking (``stride`` = leg swing amplitude in radians, 0 standing) at gait ``phase``."""
     k = height / 1.75
@@ -125,7 +129,7 @@ def person_parts(height: float, phase: float, stride: float) -> PartSet:
 def person_box_dims(height: float, stride: float) -> tuple:
     k = height / 1.75
     reach = 0.9 * k * math.sin(max(stride, 0.15)) + 0.1 * k
-    return (2 * reach + PERSON_BOX_MARGIN, 0.6 * k + PERSON_BOX_MARGIN, height + 0.03)
+    return _box_dims(2 * reach, 0.6 * k, height)
 
 
 # ---------------------------------------------------------------- bicycles and cyclists
@@ -150,8 +154,8 @@ def bicycle_parts() -> PartSet:
     return _assemble(pieces)
 
 
-BICYCLE_DIMS = (WHEELBASE + 2 * WHEEL_R + 0.04, 0.6, 1.08)
-CYCLIST_DIMS = (WHEELBASE + 2 * WHEEL_R + 0.06, 0.7, 1.8)
+BICYCLE_DIMS = _box_dims(WHEELBASE + 2 * WHEEL_R, 0.6, 1.05)
+CYCLIST_DIMS = _box_dims(WHEELBASE + 2 * WHEEL_R, 0.7, 1.78)
 
 
 def cyclist_parts(phase: float) -> PartSet:
