@@ -193,7 +193,9 @@ class SceneBuilder:
                 leaves = e + np.argmax(~low[e:]) if (~low[e:]).any() else len(s) - 1
                 mid = (e + leaves) // 2
                 walk_time = (s[leaves] - s[e]) / max(speed, 0.5) + 1.0
-                rules.append(StopRule(float(s[e] - 0.4), signal=self._walk_signal(index),
+                # The line is a little past the curb: people keep ~0.6 m to it, so they wait at
+                # the curb's edge, clear of the walking bands of the sidewalk behind them.
+                rules.append(StopRule(float(s[e] + 0.25), signal=self._walk_signal(index),
                                       crossing_point=(float(x[mid]), float(y[mid])), walk_time=walk_time))
         return rules
 
@@ -445,7 +447,7 @@ class SceneBuilder:
             size = int(rng.integers(1, 4))
             for k in range(size):
                 lat = side * (sec.outer - 0.45 - 0.1 * k)
-                x, y, h = road.path.pose_at(np.array([s + 0.7 * k]), lat)
+                x, y, h = road.path.pose_at(np.array([s + 0.9 * k]), lat)
                 x, y = x[0], y[0]
                 corners = rect_corners(x, y, h[0], 0.7, 0.7)
                 if not (self.ground_is(np.array([[x, y]]), [SIDEWALK]) and self.free(corners)
@@ -532,11 +534,12 @@ def _ego_clearance(builder: SceneBuilder, s: float, v0: float) -> list:
 
 
 def _sidewalk_traffic(b: SceneBuilder, road: Road, spacing: tuple, pause_prob=0.3) -> None:
-    """People walking both ways on both sidewalks, each way in its own band."""
+    """People walking both ways on both sidewalks, each way in its own band (between the people
+    waiting at the curb to cross and those standing by the buildings)."""
     sec = road.section
     for side in (-1, 1):
-        for direction, band in ((+1, 1.7), (-1, 2.6)):
-            lat = side * (sec.curb + band) * direction
+        for direction, band in ((+1, 0.42), (-1, 0.65)):
+            lat = side * (sec.curb + band * sec.sidewalk) * direction
             b.populate_walkway(b.route(road, direction), lat, spacing, pause_prob)
 
 

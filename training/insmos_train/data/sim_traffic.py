@@ -281,6 +281,19 @@ def _leaders(table, curvature, pos, heading, v, s, active):
         follower, leader = order[:-1][same], order[1:][same]
         gap[follower] = s[leader] - s[follower] - (lengths[leader] + lengths[follower]) / 2
         lead_v[follower] = v[leader]
+        # Someone crossing one's path (another band, e.g. a queue at a crossing) within a metre:
+        # wait for them. When two block each other, the one created first goes on.
+        c, sn = np.cos(heading[walkers]), np.sin(heading[walkers])
+        rel = pos[walkers][None, :, :] - pos[walkers][:, None, :]
+        along = rel[..., 0] * c[:, None] + rel[..., 1] * sn[:, None]
+        lateral = -rel[..., 0] * sn[:, None] + rel[..., 1] * c[:, None]
+        crossing = np.cos(heading[walkers][None, :] - heading[walkers][:, None]) < 0.5
+        blocking = crossing & (along > 0) & (along < 1.3) & (np.abs(lateral) < 0.6)
+        blocking &= ~(blocking.T & (walkers[:, None] < walkers[None, :]))
+        blocked_gap = np.where(blocking, along - 0.5, np.inf).min(axis=1)
+        closer = blocked_gap < gap[walkers]
+        gap[walkers[closer]] = np.maximum(blocked_gap[closer], 0.0)
+        lead_v[walkers[closer]] = 0.0
 
     drivers = np.flatnonzero(~is_ped & active)
     if not drivers.size:
