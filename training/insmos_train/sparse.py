@@ -32,12 +32,15 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
+from . import sparse_native
+
 # ---------------------------------------------------------------- coordinate packing
-# Coordinates are packed into one int64 key (batch in the top bits) so that sets can be sorted and
-# searched with torch.searchsorted on CPU and CUDA alike. Each spatial value must fit COORD_BITS bits
-# signed; the batch index gets what is left of 63 bits.
+# Coordinates are packed into one int64 key, batch in the top bits, each coordinate a fixed-width
+# unsigned digit (value + half). Values must stay MARGIN cells inside the digit's range, so adding a
+# kernel offset never carries into the next digit: key(c + off) == key(c) + key_delta(off).
 COORD_BITS = {3: 16, 4: 14}
 TIME_BITS = 8
+MARGIN = 64
 
 
 def _bit_widths(ndim: int) -> list[int]:
@@ -52,35 +55,44 @@ def pack(coords: torch.Tensor) -> torch.Tensor:
     key = coords[:, 0].clone()
     for d, bits in enumerate(_bit_widths(ndim)):
         half = 1 << (bits - 1)
+        limit = half - MARGIN
         value = coords[:, 1 + d]
-        if value.numel() and (int(value.min()) < -half or int(value.max()) >= half):
-            raise ValueError(f"coordinate {d} outside +-{half} grid cells: cannot pack it")
+        if value.numel() and (int(value.min()) < -limit or int(value.max()) >= limit):
+            raise ValueError(f"coordinate {d} outside +-{limit} grid cells: cannot pack it")
         key = (key << bits) | (value + half)
     return key
 
 
+def key_delta(offset: torch.Tensor) -> int:
+    """The key difference of a coordinate offset (D,), valid for sites packed by :func:`pack`."""
+    delta, shift = 0, 0
+    widths = _bit_widths(len(offset))
+    for d in reversed(range(len(offset))):
+        delta += int(offset[d]) << shift
+        shift += widths[d]
+    return delta
+
+
 class SiteIndex:
-    """Lookup of coordinates -> row index in one coordinate set (sorted keys + permutation)."""
+    """Coordinates -> row index of one coordinate set: its packed keys, sorted, searched with
+    torch.searchsorted (CPU and CUDA alike)."""
 
     def __init__(self, coords: torch.Tensor):
-        keys = pack(coords)
-        self.sorted_keys, self.order = torch.sort(keys)
-        self.size = len(keys)
+        self.keys = pack(coords)
+        self.size = len(self.keys)
+        self.sorted_keys, self.order = torch.sort(self.keys)
+
+    def find_keys(self, keys: torch.Tensor) -> torch.Tensor:
+        """Row of each key in the set, -1 where absent."""
+        if self.size == 0 or len(keys) == 0:
+            return torch.full((len(keys),), -1, dtype=torch.long, device=keys.device)
+        pos = torch.searchsorted(self.sorted_keys, keys).clamp_(max=self.size - 1)
+        found = self.sorted_keys[pos] == keys
+        return torch.where(found, self.order[pos], torch.full_like(pos, -1))
 
     def find(self, queries: torch.Tensor) -> torch.Tensor:
-        """Row of each query coordinate in the set, -1 where absent (queries outside the packable
-        range are absent too)."""
-        if self.size == 0 or len(queries) == 0:
-            return torch.full((len(queries),), -1, dtype=torch.long, device=queries.device)
-        ndim = queries.shape[1] - 1
-        inside = torch.ones(len(queries), dtype=torch.bool, device=queries.device)
-        for d, bits in enumerate(_bit_widths(ndim)):
-            half = 1 << (bits - 1)
-            inside &= (queries[:, 1 + d] >= -half) & (queries[:, 1 + d] < half)
-        keys = pack(torch.where(inside[:, None], queries, torch.zeros_like(queries)))
-        pos = torch.searchsorted(self.sorted_keys, keys).clamp_(max=self.size - 1)
-        found = inside & (self.sorted_keys[pos] == keys)
-        return torch.where(found, self.order[pos], torch.full_like(pos, -1))
+        """Row of each query coordinate (N, 1 + D), -1 where absent."""
+        return self.find_keys(pack(queries))
 
 
 # ---------------------------------------------------------------- kernels
@@ -129,17 +141,49 @@ class CoordinateSet:
     shape: tuple[int, ...] | None  # bounded grid size in units of the stride, or None
     _index: SiteIndex | None = field(default=None, repr=False)
 
+    _table: object = field(default=None, repr=False)
+
     @property
     def index(self) -> SiteIndex:
         if self._index is None:
             self._index = SiteIndex(self.coords)
         return self._index
 
+    def native_table(self):
+        if self._table is None:
+            self._table = sparse_native.HashTable(self.index.keys)
+        return self._table
+
     def __len__(self) -> int:
         return len(self.coords)
 
 
-KernelMap = list  # per tap: (input rows, output rows) or None when the tap has no pairs
+@dataclass
+class KernelMap:
+    """The pairs of every tap, concatenated: tap k owns in_rows / out_rows[offsets[k]:offsets[k+1]]."""
+
+    in_rows: torch.Tensor  # (P,) int64
+    out_rows: torch.Tensor  # (P,) int64
+    offsets: torch.Tensor  # (K + 1,) int64, on the CPU
+
+    @staticmethod
+    def from_taps(taps: list) -> "KernelMap":
+        """From [(in rows, out rows)] per tap."""
+        sizes = [len(t[0]) for t in taps]
+        offsets = torch.tensor([0] + sizes).cumsum(0)
+        return KernelMap(torch.cat([t[0] for t in taps]), torch.cat([t[1] for t in taps]), offsets)
+
+    @property
+    def volume(self) -> int:
+        return len(self.offsets) - 1
+
+    @property
+    def pairs(self) -> int:
+        return int(self.offsets[-1])
+
+    def tap(self, k: int):
+        a, b = int(self.offsets[k]), int(self.offsets[k + 1])
+        return self.in_rows[a:b], self.out_rows[a:b]
 
 
 class CoordinateManager:
@@ -210,16 +254,29 @@ def _strided_sites(coords, in_stride, kernel: Kernel, out_stride, out_shape) -> 
 
 
 def _build_map(src: CoordinateSet, dst: CoordinateSet, kernel: Kernel, dilation, sign: int) -> KernelMap:
-    taps = kernel.taps().to(dst.coords.device) * torch.tensor(dilation, device=dst.coords.device)
-    out_rows_all = torch.arange(len(dst), device=dst.coords.device)
-    pairs: KernelMap = []
-    for off in taps:
-        query = dst.coords.clone()
-        query[:, 1:] += sign * off
-        rows = src.index.find(query)
-        hit = rows >= 0
-        pairs.append((rows[hit], out_rows_all[hit]) if bool(hit.any()) else None)
-    return pairs
+    taps = kernel.taps() * torch.tensor(dilation)
+    device = dst.coords.device
+    out_rows_all = torch.arange(len(dst), device=device)
+    dst_keys = dst.index.keys
+    volume = len(taps)
+    # A centred odd kernel on one set is symmetric: tap K-1-k is tap k with the pairs swapped.
+    symmetric = src is dst and all(k % 2 == 1 and p == (k - 1) // 2 for k, p in zip(kernel.size, kernel.pad))
+    native = sparse_native.usable(dst_keys)
+    table = src.native_table() if native else None
+    pairs: list = [None] * volume
+    for k in range(volume):
+        if symmetric and k > volume // 2:
+            rows_in, rows_out = pairs[volume - 1 - k]
+            pairs[k] = (rows_out, rows_in)
+        elif symmetric and k == volume // 2:
+            pairs[k] = (out_rows_all, out_rows_all)
+        elif native:
+            pairs[k] = table.pairs(dst_keys, sign * key_delta(taps[k]))
+        else:
+            rows = src.index.find_keys(dst_keys + sign * key_delta(taps[k]))
+            hit = rows >= 0
+            pairs[k] = (rows[hit], out_rows_all[hit])
+    return KernelMap.from_taps(pairs)
 
 
 # ---------------------------------------------------------------- the sparse tensor
@@ -271,28 +328,37 @@ class SparseTensor:
 # ---------------------------------------------------------------- the convolution itself
 class _GatherGemmScatter(torch.autograd.Function):
     """out[o] += in[i] @ W[k] for each tap's pairs; the backward recomputes the gathers instead of
-    keeping them, so a layer stores only its input."""
+    keeping them, so a layer stores only its input. fp32 CPU tensors use the native kernels."""
 
     @staticmethod
-    def forward(ctx, feats, weight, kmap, n_out):
-        out = feats.new_zeros(n_out, weight.shape[2])
-        for k, pairs in enumerate(kmap):
-            if pairs is not None:
-                rows_in, rows_out = pairs
-                out.index_add_(0, rows_out, feats.index_select(0, rows_in) @ weight[k])
+    def forward(ctx, feats, weight, kmap: KernelMap, n_out):
         ctx.save_for_backward(feats, weight)
         ctx.kmap = kmap
+        ctx.native = feats.dtype == torch.float32 and weight.dtype == torch.float32 and sparse_native.usable(feats, weight)
+        if ctx.native:
+            return sparse_native.conv_forward(feats, weight, kmap.in_rows, kmap.out_rows, kmap.offsets, n_out)
+        out = feats.new_zeros(n_out, weight.shape[2])
+        for k in range(kmap.volume):
+            rows_in, rows_out = kmap.tap(k)
+            if len(rows_in):
+                out.index_add_(0, rows_out, feats.index_select(0, rows_in) @ weight[k])
         return out
 
     @staticmethod
     def backward(ctx, grad_out):
         feats, weight = ctx.saved_tensors
-        grad_feats = torch.zeros_like(feats) if ctx.needs_input_grad[0] else None
-        grad_weight = torch.zeros_like(weight) if ctx.needs_input_grad[1] else None
-        for k, pairs in enumerate(ctx.kmap):
-            if pairs is None:
+        kmap = ctx.kmap
+        need_in, need_w = ctx.needs_input_grad[0], ctx.needs_input_grad[1]
+        if ctx.native:
+            grad_feats, grad_weight = sparse_native.conv_backward(
+                feats, weight, kmap.in_rows, kmap.out_rows, kmap.offsets, grad_out, need_in, need_w)
+            return grad_feats, grad_weight, None, None
+        grad_feats = torch.zeros_like(feats) if need_in else None
+        grad_weight = torch.zeros_like(weight) if need_w else None
+        for k in range(kmap.volume):
+            rows_in, rows_out = kmap.tap(k)
+            if len(rows_in) == 0:
                 continue
-            rows_in, rows_out = pairs
             g = grad_out.index_select(0, rows_out)
             if grad_feats is not None:
                 grad_feats.index_add_(0, rows_in, g @ weight[k].t())
@@ -338,6 +404,8 @@ class SparseConv(nn.Module):
                 raise ValueError("a transposed conv needs the finer target tensor")
             out_id = target.set_id
             kmap = m.transposed_map(x.set_id, out_id, self.kernel)
+        # kept for the multiply-add counter (macs.py)
+        self.last_pairs = kmap.pairs
         feats = apply_kernel_map(x.feats, self.weight, kmap, len(m.sets[out_id]))
         if self.bias is not None:
             feats = feats + self.bias

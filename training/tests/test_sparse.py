@@ -267,3 +267,33 @@ def test_mean_of_first_points_caps_each_voxel():
 def test_pack_rejects_coordinates_it_cannot_hold():
     with pytest.raises(ValueError, match="cannot pack"):
         sp.pack(torch.tensor([[0, 1 << 20, 0, 0]]))
+
+
+# ---------------------------------------------------------------- native kernels == torch reference
+@pytest.mark.skipif(sp.sparse_native.library() is None, reason="no C++ compiler for the native kernels")
+@pytest.mark.parametrize("kernel,mode,stride", [(3, "subm", 1), ((2, 2, 2, 1), "strided", (2, 2, 2, 1)),
+                                                ((2, 2, 2, 1), "transposed", 1)])
+def test_native_kernels_match_the_torch_reference(monkeypatch, kernel, mode, stride):
+    coords, feats64 = random_4d(2000, 10, 5, seed=7)
+    feats = feats64.float()
+
+    def run(native: bool):
+        monkeypatch.setattr(sp.sparse_native, "usable", lambda *t: native and sp.sparse_native.library() is not None)
+        x = sp.SparseTensor.from_coords(coords, feats.clone().requires_grad_())
+        torch.manual_seed(0)
+        conv = sp.SparseConv(5, 6, kernel, 4, mode=mode if mode != "transposed" else "transposed", stride=stride)
+        if mode == "transposed":
+            coarse = sp.SparseConv(5, 5, (2, 2, 2, 1), 4, mode="strided", stride=(2, 2, 2, 1))(x)
+            y = conv(coarse, target=x)
+            kmap = x.manager.transposed_map(coarse.set_id, x.set_id, conv.kernel)
+        else:
+            y = conv(x)
+            kmap = x.manager.kernel_map(x.set_id, y.set_id, conv.kernel, x.stride)
+        y.feats.square().sum().backward()
+        return kmap, y.feats.detach(), x.feats.grad, conv.weight.grad
+
+    ref, nat = run(False), run(True)
+    assert torch.equal(ref[0].in_rows, nat[0].in_rows) and torch.equal(ref[0].out_rows, nat[0].out_rows)
+    assert torch.equal(ref[0].offsets, nat[0].offsets)
+    for a, b in zip(ref[1:], nat[1:]):
+        assert torch.allclose(a, b, rtol=1e-4, atol=1e-4)

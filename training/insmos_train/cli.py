@@ -1,0 +1,156 @@
+"""Command line of the training sidecar: ``python training/train.py COMMAND ...``."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+
+def _simulate(args) -> int:
+    from .data import simulate
+
+    t0 = time.perf_counter()
+    seq_dir = simulate.simulate_sequence(args.out, sequence=args.sequence, scans=args.scans, seed=args.seed,
+                                         sensor=args.sensor, scenario=args.scenario, progress=not args.quiet)
+    elapsed = time.perf_counter() - t0
+    print(f"wrote {args.scans} {args.sensor} scans ({args.scenario}) to {seq_dir} in {elapsed:.1f} s "
+          f"({elapsed / max(args.scans, 1):.2f} s/scan)")
+    return 0
+
+
+def _evaluate(args) -> int:
+    from .evaluate import dump_json, evaluate, format_report
+
+    result = evaluate(args.predictions, args.sequence)
+    print(dump_json(result) if args.json else format_report(result))
+    return 0
+
+
+def _fit(args) -> int:
+    from .config import load_config
+    from .fit import fit
+
+    cfg = load_config(args.config, args.set)
+    if args.threads:
+        import torch
+        torch.set_num_threads(args.threads)
+    fit(cfg, args.train, args.val, args.out, device=args.device, resume=args.resume,
+        progress=not args.quiet, max_steps=args.max_steps)
+    return 0
+
+
+def _predict(args) -> int:
+    from .predict import predict_sequence
+
+    summary = predict_sequence(args.model, args.sequence, args.out, refine=not args.no_refine, first=args.first,
+                               last=args.last, device=args.device, threads=args.threads, progress=not args.quiet)
+    print(f"wrote {len(summary['scans'])} scans to {args.out}; median {summary['median_total_ms']:.1f} ms a scan")
+    return 0
+
+
+def _export(args) -> int:
+    from .export import export_model, load_any, load_checkpoint, write_fixtures
+
+    model = load_any(args.checkpoint)
+    info = {}
+    if Path(args.checkpoint).suffix == ".pt":
+        info = dict(checkpoint=str(args.checkpoint), **load_checkpoint(args.checkpoint).get("info", {}))
+    if args.note:
+        info["note"] = args.note
+    json_path, st_path = export_model(model, args.out, info)
+    print(f"exported {json_path} and {st_path} ({st_path.stat().st_size / 1e6:.2f} MB)")
+    if args.fixtures:
+        if not args.sequence:
+            raise SystemExit("--fixtures needs --sequence")
+        out = write_fixtures(model, args.sequence, args.fixtures, last_scan=args.scan, first_scan=args.first)
+        print(f"wrote parity fixtures for scan {args.scan} to {out}")
+    return 0
+
+
+def _macs(args) -> int:
+    from .macs import count_macs, format_macs
+
+    report = count_macs(args.config, args.sequence, args.scan, args.set)
+    print(json.dumps(report, indent=1) if args.json else format_macs(report))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="train.py", description=__doc__)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    try:
+        from .data.simulate import SCENARIOS, SENSORS
+    except ImportError:  # the simulator module is optional for every other command
+        SCENARIOS = SENSORS = None
+
+    s = sub.add_parser("simulate", help="write a simulated LiDAR sequence in the SemanticKITTI layout")
+    s.add_argument("--out", required=True, help="dataset root; the sequence goes to OUT/sequences/SEQ")
+    s.add_argument("--sequence", default="00")
+    s.add_argument("--scans", type=int, default=200)
+    s.add_argument("--seed", type=int, default=1)
+    s.add_argument("--sensor", default="hdl64", choices=SENSORS)
+    s.add_argument("--scenario", default="urban", choices=SCENARIOS)
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(run=_simulate)
+
+    e = sub.add_parser("evaluate", help="moving IoU (and box AP) of predictions against a sequence's labels")
+    e.add_argument("--predictions", required=True, help="folder with predictions/*.label [and boxes/*.txt]")
+    e.add_argument("--sequence", required=True, help="sequence folder with labels/ (and boxes/)")
+    e.add_argument("--json", action="store_true")
+    e.set_defaults(run=_evaluate)
+
+    f = sub.add_parser("fit", help="train a model")
+    f.add_argument("--config", default="lite", help="config name in training/configs or a .json path")
+    f.add_argument("--train", nargs="+", required=True, help="dataset roots or sequence folders")
+    f.add_argument("--val", nargs="*", default=[], help="validation roots or sequence folders")
+    f.add_argument("--out", required=True, help="run folder (checkpoints, log.csv)")
+    f.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE", help="config overrides, e.g. train.epochs=3")
+    f.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
+    f.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    f.add_argument("--max-steps", type=int, default=None, help="stop after this many optimizer steps")
+    f.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    f.add_argument("--quiet", action="store_true")
+    f.set_defaults(run=_fit)
+
+    r = sub.add_parser("predict", help="run a model over a sequence, writing labels and boxes")
+    r.add_argument("--model", required=True, help="checkpoint (.pt) or exported model (.json)")
+    r.add_argument("--sequence", required=True)
+    r.add_argument("--out", required=True)
+    r.add_argument("--no-refine", action="store_true", help="skip the instance-based refinement")
+    r.add_argument("--first", type=int, default=0)
+    r.add_argument("--last", type=int, default=None)
+    r.add_argument("--device", default="cpu")
+    r.add_argument("--threads", type=int, default=None)
+    r.add_argument("--quiet", action="store_true")
+    r.set_defaults(run=_predict)
+
+    x = sub.add_parser("export", help="checkpoint -> NAME.json + NAME.safetensors [+ parity fixtures]")
+    x.add_argument("--checkpoint", required=True, help="checkpoint (.pt) or an exported .json")
+    x.add_argument("--out", required=True, help="NAME.json")
+    x.add_argument("--fixtures", default=None, help="folder for the C++ parity fixtures")
+    x.add_argument("--sequence", default=None, help="sequence the fixtures are computed on")
+    x.add_argument("--scan", type=int, default=5, help="scan whose intermediate tensors are recorded")
+    x.add_argument("--first", type=int, default=0, help="first scan run before it (refinement history)")
+    x.add_argument("--note", default=None, help="free text stored in the model's training info")
+    x.set_defaults(run=_export)
+
+    m = sub.add_parser("macs", help="multiply-adds per module of a config on a real window")
+    m.add_argument("--config", default="lite")
+    m.add_argument("--sequence", required=True)
+    m.add_argument("--scan", type=int, default=9)
+    m.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
+    m.add_argument("--json", action="store_true")
+    m.set_defaults(run=_macs)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.run(args)
+    except (FileNotFoundError, ValueError, KeyError) as error:
+        print(f"train.py {args.command}: error: {error}", file=sys.stderr)
+        return 2

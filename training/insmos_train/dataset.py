@@ -1,0 +1,122 @@
+"""Training/validation samples: windows of N aligned scans from SemanticKITTI-layout sequences.
+
+A sample holds the window's points (current scan first) with their time offsets, the current
+scan's MOS labels and its ground-truth boxes, after augmentation (DESIGN §4: flip y, rotation
+about z, scaling — on all aligned scans and the boxes jointly) and, in training, a crop to the
+detection range.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from .data.boxes import empty_boxes
+from .data.kitti import MOS_UNLABELED, Sequence, sequence_dirs
+from .scan_window import align, sample_tensors, stack_window, valid_mask, window_indices
+
+
+def scan_skip(seq: Sequence, delta_t: float) -> int:
+    """Scans between window steps: delta_t over the sequence's median scan period."""
+    period = float(np.median(np.diff(seq.times))) if len(seq.times) > 1 else 0.1
+    skip = max(1, int(round(delta_t / period)))
+    return skip
+
+
+class WindowDataset(torch.utils.data.Dataset):
+    def __init__(self, roots, cfg: dict, train: bool, full_windows_only: bool = True, stride: int = 1,
+                 require_labels: bool = True):
+        self.cfg = cfg
+        self.train = train
+        win = cfg["window"]
+        self.n_scans, self.delta_t, self.max_range = win["n_scans"], win["delta_t"], win["max_range"]
+        self.voxel_size = cfg["motion_net"]["voxel_size"]
+        self.point_range = cfg["detector"]["point_range"]
+        self.sequences, self.items = [], []
+        dirs = [d for root in ([roots] if isinstance(roots, (str, bytes)) or hasattr(roots, "__fspath__") else roots)
+                for d in sequence_dirs(root)]
+        if not dirs:
+            raise FileNotFoundError(f"no sequences under {roots}")
+        for d in dirs:
+            seq = Sequence(d)
+            skip = scan_skip(seq, self.delta_t)
+            first = (self.n_scans - 1) * skip if full_windows_only else 0
+            k = len(self.sequences)
+            self.sequences.append((seq, skip))
+            self.items.extend((k, i) for i in range(first, len(seq), stride) if seq.has_labels(i) or not require_labels)
+        self.rng = np.random.default_rng(cfg["train"]["seed"])
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    def load(self, k: int, i: int):
+        """Aligned window frames, current MOS labels and boxes (no augmentation)."""
+        seq, skip = self.sequences[k]
+        frames, mos = [], None
+        current_pose = seq.pose(i)
+        for j, idx in enumerate(window_indices(i, self.n_scans, skip)):
+            points = seq.scan(idx)
+            mask = valid_mask(points, self.max_range)
+            if j == 0:
+                mos = seq.mos_labels(i)[mask] if seq.has_labels(i) else np.zeros(int(mask.sum()), np.int64)
+            frames.append((j, align(points[mask], seq.pose(idx), current_pose)))
+        boxes = seq.boxes(i) if seq.has_labels(i) or seq.has_boxes(i) else empty_boxes()
+        return frames, mos, boxes
+
+    def __getitem__(self, index: int) -> dict:
+        k, i = self.items[index]
+        frames, mos, boxes = self.load(k, i)
+        points, t = stack_window(frames)
+        n_current = len(frames[0][1])
+        box_array = np.asarray(boxes["boxes"], np.float64).copy()
+        if self.train and self.cfg["train"]["augment"]:
+            points, box_array = augment(points, box_array, self.rng)
+        if self.train:
+            keep = in_xy_range(points, self.point_range)
+            mos = mos[keep[:n_current]]
+            points, t = points[keep], t[keep]
+            n_current = int(keep[:n_current].sum())
+        sample = sample_tensors(points, t, n_current, self.voxel_size)
+        sample["mos"] = torch.from_numpy(mos.astype(np.int64))
+        sample["boxes"] = dict(boxes=box_array, labels=np.asarray(boxes["labels"]), moving=np.asarray(boxes["moving"]))
+        sample["meta"] = (self.sequences[k][0].name, i)
+        return sample
+
+    def worker_init(self, worker_id: int) -> None:
+        self.rng = np.random.default_rng([self.cfg["train"]["seed"], worker_id, torch.initial_seed() % (1 << 31)])
+
+
+def in_xy_range(points: np.ndarray, point_range) -> np.ndarray:
+    x, y = points[:, 0], points[:, 1]
+    return (x >= point_range[0]) & (x < point_range[3]) & (y >= point_range[1]) & (y < point_range[4])
+
+
+def augment(points: np.ndarray, boxes: np.ndarray, rng: np.random.Generator):
+    """Flip y (p = 0.5), rotate about z by U(-pi/4, pi/4), scale by U(0.95, 1.05): points and boxes."""
+    points = points.copy()
+    boxes = boxes.copy()
+    if rng.random() < 0.5:
+        points[:, 1] = -points[:, 1]
+        boxes[:, 1] = -boxes[:, 1]
+        boxes[:, 6] = -boxes[:, 6]
+    angle = rng.uniform(-math.pi / 4, math.pi / 4)
+    c, s = math.cos(angle), math.sin(angle)
+    rot = np.array([[c, -s], [s, c]])
+    points[:, :2] = (points[:, :2].astype(np.float64) @ rot.T).astype(np.float32)
+    boxes[:, :2] = boxes[:, :2] @ rot.T
+    boxes[:, 6] += angle
+    scale = rng.uniform(0.95, 1.05)
+    points[:, :3] = (points[:, :3] * scale).astype(np.float32)
+    boxes[:, :6] *= scale
+    return points, boxes
+
+
+def moving_share(dataset: WindowDataset) -> float:
+    """Share of labelled current-scan points that move (for logs and sanity checks)."""
+    moving = total = 0
+    for k, i in dataset.items:
+        mos = dataset.sequences[k][0].mos_labels(i)
+        moving += int((mos == 2).sum())
+        total += int((mos != MOS_UNLABELED).sum())
+    return moving / max(total, 1)

@@ -1,0 +1,182 @@
+"""``train.py fit``: training on CPU, one GPU, or several processes through ``torchrun`` (DDP).
+
+``torchrun --nproc_per_node K training/train.py fit ...`` uses gloo on CPU and NCCL on GPUs; each
+process trains on its shard of the samples and the validation counts are summed over processes.
+Writes ``OUT/last.pt`` (every epoch, for --resume), ``OUT/best.pt`` (best validation moving IoU),
+``OUT/log.csv`` and ``OUT/config.json``.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import random
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from tqdm import tqdm
+
+from .dataset import WindowDataset
+from .export import _unwrap, load_checkpoint, save_checkpoint
+from .losses import total_loss
+from .metrics import MovingIoU
+from .model import InsMOS, count_parameters, moving_label
+from .scan_window import collate
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+class Distributed:
+    """The process group when launched by torchrun (WORLD_SIZE > 1), else a single process."""
+
+    def __init__(self, device_request: str):
+        self.world = int(os.environ.get("WORLD_SIZE", "1"))
+        self.rank = int(os.environ.get("RANK", "0"))
+        local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+        use_cuda = device_request != "cpu" and torch.cuda.is_available()
+        if device_request == "cuda" and not torch.cuda.is_available():
+            raise RuntimeError("--device cuda was asked for, but no CUDA device is available")
+        self.device = torch.device(f"cuda:{local_rank}" if use_cuda else "cpu")
+        if use_cuda:
+            torch.cuda.set_device(self.device)
+        if self.world > 1:
+            dist.init_process_group("nccl" if use_cuda else "gloo")
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+    def sum(self, values: list[float]) -> list[float]:
+        if self.world == 1:
+            return values
+        t = torch.tensor(values, dtype=torch.float64, device=self.device)
+        dist.all_reduce(t)
+        return t.tolist()
+
+    def close(self) -> None:
+        if self.world > 1:
+            dist.destroy_process_group()
+
+
+def _loader(dataset, batch_size, shuffle, ctx: Distributed, workers: int, seed: int):
+    sampler = None
+    if ctx.world > 1:
+        sampler = torch.utils.data.distributed.DistributedSampler(dataset, ctx.world, ctx.rank, shuffle=shuffle, seed=seed)
+    generator = torch.Generator().manual_seed(seed)
+    return torch.utils.data.DataLoader(
+        dataset, batch_size=batch_size, shuffle=shuffle and sampler is None, sampler=sampler,
+        collate_fn=lambda samples: samples, num_workers=workers, worker_init_fn=dataset.worker_init,
+        generator=generator, persistent_workers=workers > 0)
+
+
+@torch.no_grad()
+def validate(model, loader, ctx: Distributed, progress: bool) -> dict:
+    model.eval()
+    iou_final, iou_motion = MovingIoU(), MovingIoU()
+    for samples in tqdm(loader, desc="validate", disable=not (progress and ctx.main), unit="batch", leave=False):
+        batch = collate(samples, ctx.device)
+        out = model(batch)
+        mos = torch.cat(batch["mos"]).numpy()
+        iou_final.add(moving_label(out["logits"]).cpu().numpy(), mos)
+        iou_motion.add(moving_label(out["motion_logits"]).cpu().numpy(), mos)
+    model.train()
+    tp, fp, fn, mtp, mfp, mfn = ctx.sum([iou_final.tp, iou_final.fp, iou_final.fn,
+                                         iou_motion.tp, iou_motion.fp, iou_motion.fn])
+    return dict(val_moving_iou=tp / max(tp + fp + fn, 1), val_motion_iou=mtp / max(mtp + mfp + mfn, 1))
+
+
+def fit(cfg: dict, train_roots, val_roots, out_dir, device="auto", resume=False, progress=True,
+        max_steps: int | None = None) -> dict:
+    ctx = Distributed(device)
+    tcfg = cfg["train"]
+    seed_everything(int(tcfg["seed"]) + ctx.rank)
+    out_dir = Path(out_dir)
+    if ctx.main:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / "config.json").write_text(json.dumps(cfg, indent=1) + "\n")
+    model = InsMOS(cfg).to(ctx.device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=tcfg["lr"], weight_decay=tcfg["weight_decay"])
+    scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=tcfg["lr_decay"])
+    start_epoch, best, history = 0, -1.0, []
+    if resume and (out_dir / "last.pt").exists():
+        state = load_checkpoint(out_dir / "last.pt", map_location=ctx.device)
+        model.load_state_dict(state["model"])
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        start_epoch = state["info"]["epoch"] + 1
+        best = state["info"].get("best_val_moving_iou", -1.0)
+        if ctx.main:
+            print(f"resumed from {out_dir / 'last.pt'} at epoch {start_epoch}")
+    train_model = model
+    if ctx.world > 1:
+        train_model = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[ctx.device.index] if ctx.device.type == "cuda" else None)
+    train_set = WindowDataset(train_roots, cfg, train=True, stride=int(tcfg.get("train_stride", 1)))
+    val_set = WindowDataset(val_roots, cfg, train=False, stride=int(tcfg.get("val_stride", 1))) if val_roots else None
+    workers = int(tcfg.get("workers", 0))
+    train_loader = _loader(train_set, int(tcfg["batch_size"]), True, ctx, workers, int(tcfg["seed"]))
+    val_loader = _loader(val_set, 1, False, ctx, workers, int(tcfg["seed"])) if val_set else None
+    if ctx.main:
+        print(f"model {cfg.get('name', '?')}: {count_parameters(model) / 1e6:.2f} M parameters; "
+              f"{len(train_set)} training windows, {len(val_set) if val_set else 0} validation windows; "
+              f"device {ctx.device}, {ctx.world} process(es)")
+    log_path = out_dir / "log.csv"
+    step = 0
+    for epoch in range(start_epoch, int(tcfg["epochs"])):
+        if ctx.world > 1:
+            train_loader.sampler.set_epoch(epoch)
+        train_model.train()
+        sums, count, scans, t0 = {}, 0, 0, time.perf_counter()
+        bar = tqdm(train_loader, desc=f"epoch {epoch}", disable=not (progress and ctx.main), unit="batch")
+        for samples in bar:
+            batch = collate(samples, ctx.device)
+            out = train_model(batch)
+            loss, parts = total_loss(out, batch, cfg)
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            for k, v in dict(parts, loss=float(loss.detach())).items():
+                sums[k] = sums.get(k, 0.0) + v
+            count += 1
+            scans += len(samples)
+            step += 1
+            bar.set_postfix(loss=f"{sums['loss'] / count:.3f}")
+            if max_steps is not None and step >= max_steps:
+                break
+        scheduler.step()
+        elapsed = time.perf_counter() - t0
+        totals = ctx.sum([scans, elapsed])
+        row = dict(epoch=epoch, steps=count, train_scans_per_s=totals[0] / max(totals[1] / ctx.world, 1e-9),
+                   lr=optimizer.param_groups[0]["lr"], **{f"train_{k}": v / max(count, 1) for k, v in sums.items()})
+        if val_loader is not None:
+            row.update(validate(model, val_loader, ctx, progress))
+        history.append(row)
+        if ctx.main:
+            improved = row.get("val_moving_iou", -1.0) > best
+            best = max(best, row.get("val_moving_iou", -1.0))
+            info = dict(epoch=epoch, best_val_moving_iou=best, **{k: v for k, v in row.items() if k != "epoch"})
+            save_checkpoint(out_dir / "last.pt", model, optimizer, scheduler, **info)
+            if improved or val_loader is None:
+                save_checkpoint(out_dir / "best.pt", model, **info)
+            _append_csv(log_path, row)
+            print(" ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in row.items()), flush=True)
+        if max_steps is not None and step >= max_steps:
+            break
+    ctx.close()
+    return dict(history=history, best_val_moving_iou=best, out_dir=str(out_dir))
+
+
+def _append_csv(path: Path, row: dict) -> None:
+    new = not path.exists()
+    with path.open("a", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(row))
+        if new:
+            writer.writeheader()
+        writer.writerow(row)

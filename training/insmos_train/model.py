@@ -1,0 +1,73 @@
+"""The whole InsMOS network: MotionNet -> instance detection -> upsample fusion -> per-point logits.
+
+Input batch (built by ``scan_window.collate``)::
+
+    coords4d       (V, 5) int64   unique 4D voxels [batch, x, y, z, t] of the aligned windows
+    point_site4d   (P,)   int64   4D voxel of every current-scan point
+    points         (P, 4) float32 current-scan points x, y, z, intensity (current sensor frame)
+    point_batch    (P,)   int64   sample of every current-scan point
+    batch_size     int
+
+Output: ``motion_logits`` and ``logits`` (P, 3) over (unlabeled, static, moving), the detector's
+heatmap and box codes, the decoded boxes per sample, and the intermediate tensors (for export
+fixtures).
+"""
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .detector import Detector, empty_detections
+from .fusion import Fusion
+from .motion_net import MotionNet, window_tensor
+
+
+class InsMOS(nn.Module):
+    def __init__(self, cfg: dict):
+        super().__init__()
+        self.cfg = cfg
+        self.motion_net = MotionNet(cfg["motion_net"])
+        det_cfg = cfg["detector"]
+        self.detector = Detector(det_cfg) if det_cfg["enabled"] else None
+        fusion_on = cfg["fusion"]["enabled"]
+        if fusion_on and self.detector is None:
+            raise ValueError("the fusion module needs the detector (detector.enabled)")
+        self.fusion = Fusion(cfg["fusion"], det_cfg) if fusion_on else None
+
+    def forward(self, batch: dict) -> dict:
+        x4d = window_tensor(batch["coords4d"])
+        motion_site_logits = self.motion_net(x4d)
+        motion_logits = motion_site_logits.feats[batch["point_site4d"]]
+        out = dict(motion_logits=motion_logits, motion_sites=motion_site_logits)
+        if self.detector is None:
+            out["logits"] = motion_logits
+            out["detections"] = [empty_detections() for _ in range(batch["batch_size"])]
+            return out
+        points7 = torch.cat([batch["points"], motion_logits], dim=1)
+        x3d, point_voxel = self.detector.voxelize(points7, batch["point_batch"])
+        det = self.detector(x3d, batch["batch_size"])
+        detections = self.detector.decode(det["heatmap"], det["codes"])
+        out.update(det_input=x3d, point_voxel=point_voxel, detections=detections, **det)
+        if self.fusion is None:
+            out["logits"] = motion_logits
+            return out
+        fused = self.fusion(det["levels"], detections)
+        voxel_logits = fused["logits"].feats
+        logits = torch.zeros(len(points7), 3, dtype=voxel_logits.dtype, device=voxel_logits.device)
+        inside = point_voxel >= 0
+        logits[inside] = voxel_logits[point_voxel[inside]]
+        out.update(fused=fused["fused"], voxel_logits=fused["logits"], logits=logits)
+        return out
+
+
+def moving_probability(logits: torch.Tensor) -> torch.Tensor:
+    return torch.softmax(logits.float(), dim=1)[:, 2]
+
+
+def moving_label(logits: torch.Tensor) -> torch.Tensor:
+    """Moving where the moving logit is the largest (ties: the first class wins, so 0,0,0 is static)."""
+    return torch.argmax(logits, dim=1) == 2
+
+
+def count_parameters(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())

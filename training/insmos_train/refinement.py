@@ -1,0 +1,103 @@
+"""Instance-based refinement (paper Alg. 1, DESIGN §5), with the history of past instances.
+
+Mirrored by ``src/core/refinement.cpp``; ``tests/test_refinement.py`` and the gtest cases check the
+rules one by one.
+"""
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from .data.boxes import CAR, inside_box
+
+
+@dataclass
+class PastInstances:
+    """What the history keeps of one scan (copies, never views of live arrays)."""
+
+    boxes: np.ndarray  # (K, 7) in that scan's sensor frame
+    moving: np.ndarray  # (K,) bool, the refined states
+    pose: np.ndarray  # (4, 4) sensor pose in the odometry frame
+
+
+DEFAULTS = dict(alpha0=0.6, alpha1=0.3, beta0=1e-5, beta1=5, theta0=5, theta1=3,
+                z_lift=0.03, match_xy=1.0, match_z=0.5, match_size=0.3)
+
+
+class Refiner:
+    def __init__(self, cfg: dict | None = None):
+        self.cfg = dict(DEFAULTS, **(cfg or {}))
+        self.history: deque[PastInstances] = deque(maxlen=int(self.cfg["theta0"]))
+
+    def reset(self) -> None:
+        self.history.clear()
+
+    def __call__(self, xyz: np.ndarray, moving: np.ndarray, prob: np.ndarray, boxes: np.ndarray,
+                 labels: np.ndarray, pose: np.ndarray):
+        """Refined per-point moving labels and per-box moving states; the scan joins the history."""
+        refined, box_moving = refine(xyz, moving, prob, boxes, labels, pose, list(self.history), self.cfg)
+        self.history.appendleft(PastInstances(np.array(boxes, np.float64).reshape(-1, 7),
+                                              box_moving.copy(), np.array(pose, np.float64)))
+        return refined, box_moving
+
+
+def box_point_sets(xyz: np.ndarray, boxes: np.ndarray, z_lift: float) -> list[np.ndarray]:
+    """Indices of the points inside each (lifted) box; a point may belong to several boxes."""
+    return [np.flatnonzero(inside_box(xyz, box, z_lift)) for box in np.asarray(boxes, np.float64).reshape(-1, 7)]
+
+
+def refine(xyz, moving, prob, boxes, labels, pose, history: list[PastInstances], cfg: dict):
+    """Alg. 1. ``history`` is newest first; returns (moving labels, box moving states)."""
+    moving = np.asarray(moving, bool)
+    prob = np.asarray(prob, np.float64)
+    boxes = np.asarray(boxes, np.float64).reshape(-1, 7)
+    labels = np.asarray(labels, np.int64)
+    n = len(boxes)
+    state = np.zeros(n, bool)
+    members = box_point_sets(xyz, boxes, cfg["z_lift"])
+    # Rule 1 and the counts for rule 2.
+    moving_cars = 0
+    dynamic_candidate = np.zeros(n, bool)
+    for k, idx in enumerate(members):
+        share = moving[idx].mean() if len(idx) else 0.0
+        if share > cfg["alpha0"]:
+            state[k] = True
+        if labels[k] == CAR:
+            if share > cfg["alpha1"]:
+                moving_cars += 1
+            if len(idx) and (prob[idx] > cfg["beta0"]).mean() > 0.5:
+                dynamic_candidate[k] = True
+    # Rule 2: a highly dynamic scene (more than beta1 moving cars).
+    if moving_cars > cfg["beta1"]:
+        state |= dynamic_candidate
+    # Rule 3: instances that were moving in the past.
+    if n and history:
+        matches = count_moving_matches(boxes, pose, history[: int(cfg["theta0"])], cfg)
+        state |= matches > cfg["theta1"]
+    # Rule 4: points in moving boxes move; all others keep the network's label.
+    refined = moving.copy()
+    for k, idx in enumerate(members):
+        if state[k]:
+            refined[idx] = True
+    return refined, state
+
+
+def count_moving_matches(boxes: np.ndarray, pose: np.ndarray, history: list[PastInstances], cfg: dict) -> np.ndarray:
+    """For each current box, the number of past scans in which it matches a moving box."""
+    counts = np.zeros(len(boxes), np.int64)
+    centres = np.concatenate([boxes[:, :3], np.ones((len(boxes), 1))], axis=1)
+    for past in history:
+        if len(past.boxes) == 0:
+            continue
+        to_past = np.linalg.inv(past.pose) @ np.asarray(pose, np.float64)
+        moved = (centres @ to_past.T)[:, :3]
+        for k in range(len(boxes)):
+            d = np.abs(past.boxes[:, :3] - moved[k])
+            size = np.abs(past.boxes[:, 3:6] - boxes[k, 3:6])
+            match = ((d[:, 0] < cfg["match_xy"]) & (d[:, 1] < cfg["match_xy"]) & (d[:, 2] < cfg["match_z"])
+                     & (size < cfg["match_size"]).all(axis=1))
+            if (match & past.moving).any():
+                counts[k] += 1
+    return counts

@@ -1,0 +1,137 @@
+"""The window of the last N scans, aligned into the current sensor frame, and the network's input.
+
+Two ways to fill a window, with the same result on regularly timed data:
+
+* offline (training, ``predict`` on a sequence folder): scan i and the scans i - j * skip,
+  skip = round(delta_t / scan period), j = 1 .. N-1 (fewer at the start of a sequence);
+* online (:class:`ScanWindow`, like the C++ core and the ROS node): for each j the stored scan whose
+  stamp is closest to ``stamp - j * delta_t``, if within delta_t / 2.
+
+Window points are ordered current scan first, then j = 1, 2, ...; their time coordinate is -j.
+A point is used when it is finite and within ``max_range`` of its own sensor; the others of the
+current scan are answered "static" without entering the network.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+
+@dataclass
+class Frame:
+    points: np.ndarray  # (N, 4) float32 in its own sensor frame, valid points only
+    pose: np.ndarray  # (4, 4) float64 sensor pose in the odometry frame
+    stamp: float
+
+
+def valid_mask(points: np.ndarray, max_range: float) -> np.ndarray:
+    """Finite points within max_range (computed in float32 like the C++ core)."""
+    xyz = points[:, :3]
+    finite = np.isfinite(points).all(axis=1)
+    with np.errstate(invalid="ignore", over="ignore"):
+        r2 = (xyz * xyz).sum(axis=1, dtype=np.float32)
+    return finite & (r2 <= np.float32(max_range) ** 2)
+
+
+def align(points: np.ndarray, pose_from: np.ndarray, pose_to: np.ndarray) -> np.ndarray:
+    """Points of a scan taken at pose_from, expressed in the frame of pose_to (float64 math)."""
+    T = np.linalg.inv(pose_to) @ pose_from
+    xyz = points[:, :3].astype(np.float64)
+    out = points.copy()
+    out[:, :3] = (xyz @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
+    return out
+
+
+def stack_window(frames: list[tuple[int, np.ndarray]]):
+    """(points (M, 4) float32, t (M,) int64) from [(j, aligned points)], in the given order."""
+    if not frames:
+        return np.zeros((0, 4), np.float32), np.zeros(0, np.int64)
+    points = np.concatenate([p for _, p in frames]).astype(np.float32, copy=False)
+    t = np.concatenate([np.full(len(p), -j, np.int64) for j, p in frames])
+    return points, t
+
+
+def quantize_4d(points: np.ndarray, t: np.ndarray, voxel_size: float) -> np.ndarray:
+    """(M, 4) int64 [floor(x / s), floor(y / s), floor(z / s), t], the division in float32."""
+    cells = np.floor(points[:, :3] / np.float32(voxel_size)).astype(np.int64)
+    return np.concatenate([cells, t[:, None]], axis=1)
+
+
+class ScanWindow:
+    """Online window of past scans, chosen by timestamp (mirrors ``insmos::ScanWindow``)."""
+
+    def __init__(self, n_scans: int, delta_t: float, max_range: float):
+        self.n_scans, self.delta_t, self.max_range = n_scans, delta_t, max_range
+        self.history: list[Frame] = []  # oldest first, current last
+        self.resets = 0
+
+    def push(self, points: np.ndarray, pose: np.ndarray, stamp: float) -> np.ndarray:
+        """Add the newest scan; returns its mask of valid points. A stamp that does not increase
+        (a looped bag, a time jump backwards) clears the history first."""
+        if self.history and stamp <= self.history[-1].stamp:
+            self.history.clear()
+            self.resets += 1
+        mask = valid_mask(points, self.max_range)
+        self.history.append(Frame(points[mask].astype(np.float32, copy=False), np.asarray(pose, np.float64), float(stamp)))
+        horizon = (self.n_scans - 1) * self.delta_t + self.delta_t / 2
+        self.history = [f for f in self.history if stamp - f.stamp <= horizon]
+        return mask
+
+    def frames(self) -> list[tuple[int, np.ndarray]]:
+        """[(j, points aligned into the newest scan's frame)] for j = 0 .. N-1 where a scan exists."""
+        current = self.history[-1]
+        out = [(0, current.points)]
+        used = {len(self.history) - 1}
+        for j in range(1, self.n_scans):
+            target = current.stamp - j * self.delta_t
+            best, best_gap = None, self.delta_t / 2
+            for k, frame in enumerate(self.history[:-1]):
+                gap = abs(frame.stamp - target)
+                if gap < best_gap and k not in used:
+                    best, best_gap = k, gap
+            if best is not None:
+                used.add(best)
+                frame = self.history[best]
+                out.append((j, align(frame.points, frame.pose, current.pose)))
+        return out
+
+
+def window_indices(i: int, n_scans: int, skip: int) -> list[int]:
+    """Offline window: scan i and i - j * skip (j = 1 .. N-1) that exist."""
+    return [i - j * skip for j in range(n_scans) if i - j * skip >= 0]
+
+
+def sample_tensors(points: np.ndarray, t: np.ndarray, n_current: int, voxel_size: float) -> dict:
+    """Network input of one window whose first n_current points are the current scan."""
+    coords = quantize_4d(points, t, voxel_size)
+    return dict(coords4d=coords, points=points[:n_current], n_current=n_current)
+
+
+def collate(samples: list[dict], device="cpu") -> dict:
+    """Batch samples: 4D sites deduplicated per sample (first-appearance order), batch column first."""
+    from .sparse import voxelize
+
+    coords, point_site, points, point_batch = [], [], [], []
+    offset = 0
+    for b, s in enumerate(samples):
+        c = torch.from_numpy(s["coords4d"])
+        c = torch.cat([torch.full((len(c), 1), b, dtype=torch.long), c], dim=1)
+        sites, p2s = voxelize(c)
+        coords.append(sites)
+        point_site.append(p2s[: s["n_current"]] + offset)
+        offset += len(sites)
+        points.append(torch.from_numpy(np.ascontiguousarray(s["points"], dtype=np.float32)))
+        point_batch.append(torch.full((s["n_current"],), b, dtype=torch.long))
+    batch = dict(
+        coords4d=torch.cat(coords).to(device),
+        point_site4d=torch.cat(point_site).to(device),
+        points=torch.cat(points).to(device),
+        point_batch=torch.cat(point_batch).to(device),
+        batch_size=len(samples),
+    )
+    for key in ("mos", "boxes"):
+        if key in samples[0]:
+            batch[key] = [s[key] for s in samples]
+    return batch

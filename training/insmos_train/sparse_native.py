@@ -1,0 +1,111 @@
+"""Loads the native CPU kernels of sparse_native.cpp (compiled once with g++ -fopenmp, cached).
+
+They are an accelerator only: sparse.py's plain-PyTorch code is the reference, used on CUDA,
+when no compiler is present, or with ``INSMOS_NATIVE=0``; tests/test_sparse.py checks that both
+give the same kernel maps and convolutions.
+"""
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import torch
+
+SOURCE = Path(__file__).with_name("sparse_native.cpp")
+_lib = None
+_tried = False
+
+
+def _cache_dir() -> Path:
+    return Path(os.environ.get("INSMOS_CACHE", Path.home() / ".cache" / "insmos")) / "native"
+
+
+def _compile() -> Path:
+    source = SOURCE.read_bytes()
+    tag = hashlib.sha256(source + sys.platform.encode()).hexdigest()[:12]
+    target = _cache_dir() / f"insmos_sparse_{tag}.so"
+    if not target.exists():
+        target.parent.mkdir(parents=True, exist_ok=True)
+        tmp = target.with_suffix(f".{os.getpid()}.tmp")
+        cmd = ["g++", "-O3", "-std=c++17", "-fopenmp", "-shared", "-fPIC", str(SOURCE), "-o", str(tmp)]
+        subprocess.run(cmd, check=True, capture_output=True, text=True)
+        tmp.replace(target)
+    return target
+
+
+def library():
+    """The loaded library, or None when native kernels are disabled or cannot be built."""
+    global _lib, _tried
+    if _tried:
+        return _lib
+    _tried = True
+    if os.environ.get("INSMOS_NATIVE", "1") == "0":
+        return None
+    try:
+        lib = ctypes.CDLL(str(_compile()))
+    except (OSError, subprocess.CalledProcessError, FileNotFoundError) as error:
+        detail = getattr(error, "stderr", "") or str(error)
+        warnings.warn(f"native sparse kernels unavailable, using plain PyTorch: {detail}")
+        return None
+    i64, ptr = ctypes.c_int64, ctypes.c_void_p
+    lib.insmos_table_build.restype = ptr
+    lib.insmos_table_build.argtypes = [ptr, i64]
+    lib.insmos_table_free.argtypes = [ptr]
+    lib.insmos_table_pairs.restype = i64
+    lib.insmos_table_pairs.argtypes = [ptr, ptr, i64, i64, ptr, ptr]
+    lib.insmos_conv_forward.argtypes = [ptr, i64, ptr, i64, ptr, ptr, ptr, i64, ptr]
+    lib.insmos_conv_backward.argtypes = [ptr, i64, ptr, i64, ptr, ptr, ptr, i64, ptr, ptr, ptr]
+    _lib = lib
+    return _lib
+
+
+def usable(*tensors: torch.Tensor) -> bool:
+    return library() is not None and all(t.device.type == "cpu" for t in tensors)
+
+
+def _p(t: torch.Tensor):
+    return ctypes.c_void_p(t.data_ptr()) if t is not None else None
+
+
+class HashTable:
+    """A native hash table of packed keys (row index per key)."""
+
+    def __init__(self, keys: torch.Tensor):
+        self.keys = keys.contiguous()
+        self._handle = library().insmos_table_build(_p(self.keys), len(self.keys))
+
+    def __del__(self):
+        if getattr(self, "_handle", None) and library() is not None:
+            library().insmos_table_free(self._handle)
+            self._handle = None
+
+    def pairs(self, query_keys: torch.Tensor, delta: int):
+        """(rows in this table, rows of the queries) where query + delta is present, in query order."""
+        query_keys = query_keys.contiguous()
+        n = len(query_keys)
+        rows_in = torch.empty(n, dtype=torch.long)
+        rows_out = torch.empty(n, dtype=torch.long)
+        count = library().insmos_table_pairs(self._handle, _p(query_keys), n, int(delta), _p(rows_in), _p(rows_out))
+        return rows_in[:count], rows_out[:count]
+
+
+def conv_forward(feats, weight, in_rows, out_rows, offsets, n_out):
+    feats, weight = feats.contiguous().float(), weight.contiguous().float()
+    out = torch.zeros(n_out, weight.shape[2])
+    library().insmos_conv_forward(_p(feats), feats.shape[1], _p(weight), weight.shape[2], _p(in_rows), _p(out_rows),
+                                  _p(offsets), len(offsets) - 1, _p(out))
+    return out
+
+
+def conv_backward(feats, weight, in_rows, out_rows, offsets, grad_out, need_in: bool, need_weight: bool):
+    feats, weight, grad_out = feats.contiguous().float(), weight.contiguous().float(), grad_out.contiguous().float()
+    grad_in = torch.zeros_like(feats) if need_in else None
+    grad_w = torch.zeros_like(weight) if need_weight else None
+    library().insmos_conv_backward(_p(feats), feats.shape[1], _p(weight), weight.shape[2], _p(in_rows), _p(out_rows),
+                                   _p(offsets), len(offsets) - 1, _p(grad_out), _p(grad_in), _p(grad_w))
+    return grad_in, grad_w
