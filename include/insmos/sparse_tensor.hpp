@@ -21,6 +21,7 @@
 #include <cstdint>
 #include <map>
 #include <memory>
+#include <mutex>
 #include <optional>
 #include <stdexcept>
 #include <string>
@@ -141,31 +142,47 @@ struct Kernel {
 };
 
 // ---------------------------------------------------------------- coordinate sets
+/// The sites of a tensor. Besides the sites in their row order (the order the semantics define),
+/// a set keeps them sorted by (t, z, y, x) (its "positions"): kernel maps are built by merging
+/// sorted key arrays and stored in positions, which keeps every tap's pairs monotone in both
+/// rows and makes output tiles spatially compact. The hash is built on the first find().
 struct CoordinateSet {
   int dim = 0;
   std::vector<int32_t> coords;  // size() × dim, row-major
   Vec4i stride{1, 1, 1, 1};
   std::optional<Vec4i> shape;  // bounded grid size in units of the stride
   Vec4i lo{0, 0, 0, 0}, hi{0, 0, 0, 0};  // bounding box of the coordinates (when non-empty)
-  CoordHash hash;
+  std::vector<uint64_t> sorted_keys;  // packed keys in ascending order (position order)
+  std::shared_ptr<const std::vector<int32_t>> order;  // position -> row
+  std::vector<int32_t> rank;                          // row -> position
 
   int64_t size() const { return dim ? static_cast<int64_t>(coords.size()) / dim : 0; }
   const int32_t* site(int64_t row) const { return coords.data() + row * dim; }
-  /// Row of a site, −1 when absent (or not packable).
-  int32_t find(const int32_t* c) const { return packable(c, dim) ? hash.find(pack_unchecked(c, dim)) : -1; }
+  /// Row of a site, −1 when absent (or not packable). Thread-safe.
+  int32_t find(const int32_t* c) const { return packable(c, dim) ? hash().find(pack_unchecked(c, dim)) : -1; }
+  /// key -> row hash of the set, built on first use (thread-safe).
+  const CoordHash& hash() const;
+
+ private:
+  mutable std::once_flag hash_once_;
+  mutable CoordHash hash_;
 };
 
 // ---------------------------------------------------------------- kernel maps
+/// One pair of a kernel map, in positions (see CoordinateSet): in = position in the input set,
+/// out = position in the output set.
 struct KernelPair {
   int32_t in;
   int32_t out;
 };
 
 /// The pairs of a convolution, out[o] += in[i] · W[k] for (i, o) in tap k: one contiguous
-/// int32 pair list, tap-major (CSR over taps); inside a tap the pairs are sorted by output row
-/// (each output row appears at most once per tap). Output rows are also cut into tiles of
-/// `tile_rows` rows; tile_begin[t · volume + k] is the first pair of tap k whose output row is
-/// >= t · tile_rows (t in [0, num_tiles()]), so a tile's pairs of a tap are one contiguous range.
+/// int32 pair list, tap-major (CSR over taps), in set positions (in_order / out_order map them
+/// to rows); inside a tap the pairs are sorted by output position (each output appears at most
+/// once per tap, and the input positions increase too). Output positions are also cut into
+/// tiles of `tile_rows`; tile_begin[t · volume + k] is the first pair of tap k whose output
+/// position is >= t · tile_rows (t in [0, num_tiles()]), so a tile's pairs of a tap are one
+/// contiguous range.
 struct KernelMap {
   int volume = 0;
   int64_t n_in = 0, n_out = 0;
@@ -173,6 +190,7 @@ struct KernelMap {
   std::vector<KernelPair> pairs;
   int tile_rows = 0;
   std::vector<int64_t> tile_begin;  // (num_tiles() + 1) × volume
+  std::shared_ptr<const std::vector<int32_t>> in_order, out_order;  // position -> row
 
   int64_t num_pairs() const { return static_cast<int64_t>(pairs.size()); }
   int64_t tap_pairs(int k) const { return tap_begin[k + 1] - tap_begin[k]; }
@@ -184,10 +202,15 @@ struct KernelMap {
 
 /// How kernel maps are built (exposed for the benchmark and the tests; defaults are the fastest).
 struct MapBuildOptions {
-  bool use_symmetry = true;  // submanifold maps: query half the taps, mirror the rest
-  bool prefetch = true;      // software-prefetch the hash slots of a site's queries
-  int tile_rows = 64;        // output rows per tile (see KernelMap)
-  int chunk_rows = 2048;     // output rows per build task
+  enum class Method { kMerge, kHash };
+  /// kMerge: merge the sorted key arrays (one forward-only pass per (y, z, t) offset of the
+  /// kernel); kHash: probe the input set's hash for every output site and tap. Both give the
+  /// same map; kHash is also the fallback where offsets could leave the packable range.
+  Method method = Method::kMerge;
+  bool use_symmetry = true;  // submanifold maps: build half the taps, mirror the rest
+  bool prefetch = true;      // kHash: software-prefetch the hash slots of the next site
+  int tile_rows = 64;        // output positions per tile (see KernelMap), rounded up to a power of two
+  int chunk_rows = 4096;     // output positions per build task
 };
 
 // ---------------------------------------------------------------- the manager
@@ -203,7 +226,7 @@ class CoordinateManager {
   const MapBuildOptions& options() const { return options_; }
   void set_options(const MapBuildOptions& o) { options_ = o; }
 
-  /// Adds a set of distinct sites (coords: n × dim). Throws std::invalid_argument on duplicates,
+  /// Adds a set of distinct sites (coords: n × dim) and sorts it. Throws std::invalid_argument on duplicates,
   /// coordinates that are not multiples of the stride or lie outside the bounded shape, and
   /// std::out_of_range on coordinates that cannot be packed.
   int add(int dim, std::vector<int32_t> coords, const Vec4i& stride,

@@ -22,21 +22,7 @@
 #include <string>
 
 #include "insmos/kernel_isa.hpp"
-
-#if defined(__GNUC__) && (defined(__x86_64__) || defined(__i386__))
-#define INSMOS_X86_DISPATCH 1
-#define INSMOS_TARGET_AVX2 __attribute__((target("avx2,fma")))
-#define INSMOS_TARGET_AVX512 __attribute__((target("avx512f,avx512vl,avx2,fma")))
-#else
-#define INSMOS_X86_DISPATCH 0
-#endif
-#define INSMOS_INLINE inline __attribute__((always_inline))
-
-// The 32-byte vector helpers below are always inlined: no vector crosses a call boundary, so the
-// "AVX vector return without AVX enabled changes the ABI" note does not apply.
-#if defined(__GNUC__) && !defined(__clang__)
-#pragma GCC diagnostic ignored "-Wpsabi"
-#endif
+#include "simd_kernels.hpp"
 
 namespace insmos {
 
@@ -112,12 +98,6 @@ void ConvWeight::fold_batch_norm(const std::vector<float>& gamma, const std::vec
 // ---------------------------------------------------------------- the tile kernels
 namespace {
 
-typedef float v8 __attribute__((vector_size(32)));
-typedef float v8u __attribute__((vector_size(32), aligned(4)));
-
-INSMOS_INLINE v8 load8(const float* p) { return *reinterpret_cast<const v8u*>(p); }
-INSMOS_INLINE void store8(float* p, const v8& v) { *reinterpret_cast<v8u*>(p) = v; }
-
 struct TileJob {
   const float* in = nullptr;
   int ci = 0;
@@ -132,69 +112,39 @@ struct TileJob {
   int K = 1;
   int tile_rows = 64;
   int64_t n_out = 0;
-  int nv = 1;  // 8-float vectors per column block
+  const int32_t* out_rows = nullptr;  // output position -> row of `out` (null: the same)
+  const int32_t* res_rows = nullptr;  // output position -> row of `residual` (null: the same)
 };
 
-/// R pairs: acc[out_r - r0][0:8NV] += in[in_r][:] · w[:, 0:8NV] (w row stride ldw).
-template <int NV, int R>
-INSMOS_INLINE void micro(const float* __restrict in, int ci, const float* __restrict w, int ldw,
-                         const KernelPair* pr, float* acc, int ldacc, int64_t r0) {
-  const float* a[R];
-  float* o[R];
-  for (int r = 0; r < R; ++r) {
-    a[r] = in + static_cast<int64_t>(pr[r].in) * ci;
-    o[r] = acc + (pr[r].out - r0) * ldacc;
-  }
-  v8 c[R][NV];
-  for (int r = 0; r < R; ++r)
-    for (int v = 0; v < NV; ++v) c[r][v] = load8(o[r] + 8 * v);
-  for (int j = 0; j < ci; ++j) {
-    const float* wr = w + static_cast<int64_t>(j) * ldw;
-    v8 wv[NV];
-    for (int v = 0; v < NV; ++v) wv[v] = load8(wr + 8 * v);
-    for (int r = 0; r < R; ++r) {
-      const float s = a[r][j];
-      for (int v = 0; v < NV; ++v) c[r][v] += s * wv[v];
-    }
-  }
-  for (int r = 0; r < R; ++r)
-    for (int v = 0; v < NV; ++v) store8(o[r] + 8 * v, c[r][v]);
-}
-
-/// All pairs of one (tile, tap): groups of R, the rest with R/2, R/4, …, 1.
-template <int NV, int R>
-INSMOS_INLINE void tap_group(const float* in, int ci, const float* w, int ldw, const KernelPair* pr, int64_t np,
-                             float* acc, int ldacc, int64_t r0) {
-  int64_t p = 0;
-  for (; p + R <= np; p += R) micro<NV, R>(in, ci, w, ldw, pr + p, acc, ldacc, r0);
-  if constexpr (R > 1) {
-    if (p < np) tap_group<NV, R / 2>(in, ci, w, ldw, pr + p, np - p, acc, ldacc, r0);
-  }
-}
-
-/// Epilogue of rows [r0, r0 + nr): out = act(acc + bias + residual).
+/// Epilogue of rows [r0, r0 + nr): out = act(acc + bias + residual); co is a multiple of 8.
+template <typename V>
 INSMOS_INLINE void epilogue(const TileJob& j, int64_t r0, int64_t nr, const float* acc) {
+  constexpr int L = simd::Lanes<V>::value;
   const int co = j.co;
+  const V zero = V{} * 0.0f;
   for (int64_t r = 0; r < nr; ++r) {
     const float* a = acc + r * co;
-    float* o = j.out + (r0 + r) * co;
-    const float* res = j.residual ? j.residual + (r0 + r) * co : nullptr;
-    for (int c = 0; c < co; ++c) {
-      float v = a[c];
-      if (j.bias) v += j.bias[c];
-      if (res) v += res[c];
-      if (j.relu) v = v > 0.0f ? v : 0.0f;
-      o[c] = v;
+    const int64_t pos = r0 + r;
+    float* o = j.out + (j.out_rows ? j.out_rows[pos] : pos) * co;
+    const float* res = j.residual ? j.residual + (j.res_rows ? j.res_rows[pos] : pos) * co : nullptr;
+    for (int c = 0; c < co; c += L) {
+      V v = simd::vload<V>(a + c);
+      if (j.bias) v += simd::vload<V>(j.bias + c);
+      if (res) v += simd::vload<V>(res + c);
+      if (j.relu) v = v > zero ? v : zero;
+      simd::vstore<V>(o + c, v);
     }
   }
 }
 
-template <int NV, int R>
+/// One output tile: zero the accumulator, every tap in order, the epilogue.
+template <typename V, int NV, int R>
 INSMOS_INLINE void tile_body(const TileJob& j, int64_t t, float* acc, KernelPair* ident) {
+  constexpr int CB = simd::Lanes<V>::value * NV;
   const int64_t r0 = t * j.tile_rows;
   const int64_t nr = std::min<int64_t>(j.tile_rows, j.n_out - r0);
   const int co = j.co;
-  for (int64_t x = 0; x < nr * co; ++x) acc[x] = 0.0f;
+  std::memset(acc, 0, sizeof(float) * nr * co);
   const int64_t wstride = static_cast<int64_t>(j.ci) * co;
   for (int k = 0; k < j.K; ++k) {
     const KernelPair* pr;
@@ -210,31 +160,38 @@ INSMOS_INLINE void tile_body(const TileJob& j, int64_t t, float* acc, KernelPair
     }
     if (np == 0) continue;
     const float* wk = j.w + k * wstride;
-    for (int cb = 0; cb < co; cb += 8 * NV) tap_group<NV, R>(j.in, j.ci, wk + cb, co, pr, np, acc + cb, co, r0);
+    for (int cb = 0; cb < co; cb += CB)
+      simd::rows<V, NV, R>(j.in, j.ci, j.ci, wk + cb, co, pr, np, acc + cb, co, r0);
   }
-  epilogue(j, r0, nr, acc);
+  epilogue<V>(j, r0, nr, acc);
 }
 
-template <int R1, int R2, int R3, int R4>
+template <typename V, int R1, int R2, int R3, int R4>
 INSMOS_INLINE void tile_dispatch(const TileJob& j, int64_t t, float* acc, KernelPair* ident) {
-  switch (j.nv) {
-    case 1: tile_body<1, R1>(j, t, acc, ident); break;
-    case 2: tile_body<2, R2>(j, t, acc, ident); break;
-    case 3: tile_body<3, R3>(j, t, acc, ident); break;
-    default: tile_body<4, R4>(j, t, acc, ident); break;
+  switch (simd::column_vectors(j.co, simd::Lanes<V>::value)) {
+    case 1: tile_body<V, 1, R1>(j, t, acc, ident); break;
+    case 2: tile_body<V, 2, R2>(j, t, acc, ident); break;
+    case 3: tile_body<V, 3, R3>(j, t, acc, ident); break;
+    default: tile_body<V, 4, R4>(j, t, acc, ident); break;
   }
 }
 
 using TileFn = void (*)(const TileJob&, int64_t, float*, KernelPair*);
 
-// Rows per register block: generic (16 xmm, a v8 is two of them), AVX2 (16 ymm), AVX-512VL (32 ymm).
-void tile_generic(const TileJob& j, int64_t t, float* acc, KernelPair* ident) { tile_dispatch<4, 2, 1, 1>(j, t, acc, ident); }
+// Rows per register block (R for NV = 1, 2, 3, 4): generic x86-64 has 16 xmm and a v8 takes two
+// of them; AVX2 has 16 ymm; AVX-512 has 32 registers and uses 16-lane vectors when c_out allows.
+void tile_generic(const TileJob& j, int64_t t, float* acc, KernelPair* ident) {
+  tile_dispatch<simd::v8, 4, 2, 1, 1>(j, t, acc, ident);
+}
 #if INSMOS_X86_DISPATCH
 INSMOS_TARGET_AVX2 void tile_avx2(const TileJob& j, int64_t t, float* acc, KernelPair* ident) {
-  tile_dispatch<8, 4, 3, 2>(j, t, acc, ident);
+  tile_dispatch<simd::v8, 8, 4, 3, 2>(j, t, acc, ident);
 }
 INSMOS_TARGET_AVX512 void tile_avx512(const TileJob& j, int64_t t, float* acc, KernelPair* ident) {
-  tile_dispatch<8, 8, 6, 4>(j, t, acc, ident);
+  if (j.co % 16 == 0)
+    tile_dispatch<simd::v16, 8, 8, 6, 4>(j, t, acc, ident);
+  else
+    tile_dispatch<simd::v8, 8, 8, 6, 4>(j, t, acc, ident);
 }
 #endif
 
@@ -247,14 +204,6 @@ TileFn tile_fn() {
   }
 #endif
   return tile_generic;
-}
-
-/// Vectors (of 8) per column block: the widest of 4, 3, 2, 1 that divides c_out / 8.
-int column_vectors(int co) {
-  const int n8 = co / 8;
-  for (int nv : {4, 3, 2})
-    if (n8 % nv == 0) return nv;
-  return 1;
 }
 
 void run_tiles(const TileJob& job, int64_t n_tiles, ThreadPool* pool) {
@@ -279,17 +228,18 @@ void run_tiles(const TileJob& job, int64_t n_tiles, ThreadPool* pool) {
 using RowMat = Eigen::Matrix<float, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>;
 using ConstMapRM = Eigen::Map<const RowMat>;
 
-void epilogue_rows(const float* acc, int64_t r0, int64_t nr, int co, const float* bias, const float* residual,
-                   bool relu, float* out) {
+void epilogue_rows(const float* acc, int64_t r0, int64_t nr, const TileJob& j) {
+  const int co = j.co;
   for (int64_t r = 0; r < nr; ++r) {
     const float* a = acc + r * co;
-    float* o = out + (r0 + r) * co;
-    const float* res = residual ? residual + (r0 + r) * co : nullptr;
+    const int64_t pos = r0 + r;
+    float* o = j.out + (j.out_rows ? j.out_rows[pos] : pos) * co;
+    const float* res = j.residual ? j.residual + (j.res_rows ? j.res_rows[pos] : pos) * co : nullptr;
     for (int c = 0; c < co; ++c) {
       float v = a[c];
-      if (bias) v += bias[c];
+      if (j.bias) v += j.bias[c];
       if (res) v += res[c];
-      if (relu) v = v > 0.0f ? v : 0.0f;
+      if (j.relu) v = v > 0.0f ? v : 0.0f;
       o[c] = v;
     }
   }
@@ -325,7 +275,7 @@ void run_tiles_eigen(const TileJob& j, int64_t n_tiles, ThreadPool* pool) {
         s.acc.row(o) += s.y.row(p);
       }
     }
-    epilogue_rows(s.acc.data(), r0, nr, co, j.bias, j.residual, j.relu, j.out);
+    epilogue_rows(s.acc.data(), r0, nr, j);
   };
   if (pool)
     pool->parallel_for(n_tiles, body);
@@ -352,7 +302,7 @@ void run_tap_gemm(const KernelMap& map, const TileJob& j, ThreadPool* pool) {
     });
   }
   parallel_ranges(pool, map.n_out, 4096, [&](int64_t b, int64_t e, int) {
-    epilogue_rows(full.data() + b * co, b, e - b, co, j.bias, j.residual, j.relu, j.out);
+    epilogue_rows(full.data() + b * co, b, e - b, j);
   });
 }
 
@@ -366,39 +316,52 @@ void check_epilogue(const Epilogue& epi, int64_t n_out, int co) {
 }  // namespace
 
 // ---------------------------------------------------------------- public entry points
-void apply_kernel_map(const KernelMap& map, const FeatureMatrix& in, const ConvWeight& w, const Epilogue& epi,
-                      FeatureMatrix& out, ThreadPool* pool, ConvAlgorithm algo) {
+namespace {
+
+void check_map_inputs(const KernelMap& map, int64_t in_rows, int64_t in_cols, const ConvWeight& w) {
   if (w.volume != map.volume)
     throw std::invalid_argument("weight has " + std::to_string(w.volume) + " taps, the kernel map " +
                                 std::to_string(map.volume));
-  if (in.rows() != map.n_in)
-    throw std::invalid_argument("input has " + std::to_string(in.rows()) + " rows, the kernel map expects " +
+  if (in_rows != map.n_in)
+    throw std::invalid_argument("input has " + std::to_string(in_rows) + " rows, the kernel map expects " +
                                 std::to_string(map.n_in));
-  if (in.cols() != w.c_in)
-    throw std::invalid_argument("input has " + std::to_string(in.cols()) + " channels, the weight expects " +
+  if (in_cols != w.c_in)
+    throw std::invalid_argument("input has " + std::to_string(in_cols) + " channels, the weight expects " +
                                 std::to_string(w.c_in));
-  check_epilogue(epi, map.n_out, w.c_out);
-  if (epi.residual == &out) throw std::invalid_argument("the residual must not be the output matrix");
-  out.resize(map.n_out, w.c_out);
-  if (map.n_out == 0) return;
-  if (&in == &out) throw std::invalid_argument("apply_kernel_map cannot run in place");
+}
 
+/// rows of `in` in position order: dst[p] = in[order[p]].
+void permute_rows(const float* in, int cols, const std::vector<int32_t>& order, float* dst, ThreadPool* pool) {
+  const int64_t n = static_cast<int64_t>(order.size());
+  parallel_ranges(pool, n, 8192, [&](int64_t b, int64_t e, int) {
+    for (int64_t p = b; p < e; ++p)
+      std::memcpy(dst + p * cols, in + static_cast<int64_t>(order[p]) * cols, sizeof(float) * cols);
+  });
+}
+
+/// The convolution of a map with its input already in position order (in_pos, n_in × c_in).
+/// out_rows / res_rows: null when the output / residual are in position order too, else
+/// map.out_order.
+void run_map(const KernelMap& map, const float* in_pos, const ConvWeight& w, const float* residual,
+             const int32_t* res_rows, bool relu, float* out, const int32_t* out_rows, ThreadPool* pool,
+             ConvAlgorithm algo) {
+  if (map.n_out == 0) return;
   TileJob job;
-  job.in = in.data();
+  job.in = in_pos;
   job.ci = w.c_in;
   job.w = w.weight.data();
   job.co = w.c_out;
   job.bias = w.has_bias() ? w.bias.data() : nullptr;
-  job.residual = epi.residual ? epi.residual->data() : nullptr;
-  job.relu = epi.relu;
-  job.out = out.data();
+  job.residual = residual;
+  job.res_rows = res_rows;
+  job.relu = relu;
+  job.out = out;
+  job.out_rows = out_rows;
   job.pairs = map.pairs.data();
   job.tile_begin = map.tile_begin.data();
   job.K = map.volume;
   job.tile_rows = map.tile_rows;
   job.n_out = map.n_out;
-  job.nv = column_vectors(w.c_out);
-
   if (algo == ConvAlgorithm::kAuto) algo = w.c_out % 8 == 0 ? ConvAlgorithm::kTiles : ConvAlgorithm::kTilesEigen;
   switch (algo) {
     case ConvAlgorithm::kTiles:
@@ -409,6 +372,30 @@ void apply_kernel_map(const KernelMap& map, const FeatureMatrix& in, const ConvW
     case ConvAlgorithm::kTapGemm: run_tap_gemm(map, job, pool); break;
     default: throw std::invalid_argument("unknown ConvAlgorithm");
   }
+}
+
+/// Per-thread buffer for the permuted input (kept between calls: no page faults per layer).
+std::vector<float>& input_scratch() {
+  static thread_local std::vector<float> buffer;
+  return buffer;
+}
+
+}  // namespace
+
+void apply_kernel_map(const KernelMap& map, const FeatureMatrix& in, const ConvWeight& w, const Epilogue& epi,
+                      FeatureMatrix& out, ThreadPool* pool, ConvAlgorithm algo) {
+  check_map_inputs(map, in.rows(), in.cols(), w);
+  check_epilogue(epi, map.n_out, w.c_out);
+  if (epi.residual == &out) throw std::invalid_argument("the residual must not be the output matrix");
+  if (&in == &out) throw std::invalid_argument("apply_kernel_map cannot run in place");
+  if (!map.in_order || !map.out_order) throw std::invalid_argument("kernel map without set orders");
+  out.resize(map.n_out, w.c_out);
+  if (map.n_out == 0) return;
+  std::vector<float>& scratch = input_scratch();
+  if (scratch.size() < static_cast<size_t>(in.size())) scratch.resize(static_cast<size_t>(in.size()));
+  permute_rows(in.data(), w.c_in, *map.in_order, scratch.data(), pool);
+  run_map(map, scratch.data(), w, epi.residual ? epi.residual->data() : nullptr, map.out_order->data(), epi.relu,
+          out.data(), map.out_order->data(), pool, algo);
 }
 
 FeatureMatrix apply_kernel_map(const KernelMap& map, const FeatureMatrix& in, const ConvWeight& w, const Epilogue& epi,
@@ -440,7 +427,6 @@ FeatureMatrix linear(const FeatureMatrix& in, const ConvWeight& w, const Epilogu
   job.K = 1;
   job.tile_rows = 256;
   job.n_out = n;
-  job.nv = column_vectors(w.c_out);
   const int64_t n_tiles = (n + job.tile_rows - 1) / job.tile_rows;
   if (w.c_out % 8 == 0)
     run_tiles(job, n_tiles, pool);
@@ -497,14 +483,21 @@ SparseTensor basic_block(const SparseTensor& x, const Kernel& kernel, const Conv
   if (!shortcut && conv2.c_out != x.channels())
     throw std::invalid_argument("basic_block without a shortcut conv needs c_in == c_out");
   const KernelMap& map = m.submanifold_map(x.set_id, kernel);
-  FeatureMatrix h, out;
-  apply_kernel_map(map, x.feats, conv1, Epilogue{true, nullptr}, h, m.pool());
-  if (shortcut) {
-    const FeatureMatrix s = linear(x.feats, *shortcut, Epilogue{}, m.pool());
-    apply_kernel_map(map, h, conv2, Epilogue{true, &s}, out, m.pool());
-  } else {
-    apply_kernel_map(map, h, conv2, Epilogue{true, &x.feats}, out, m.pool());
-  }
+  check_map_inputs(map, x.feats.rows(), x.feats.cols(), conv1);
+  if (conv2.c_in != conv1.c_out || conv2.volume != map.volume)
+    throw std::invalid_argument("basic_block: conv2 does not follow conv1");
+  if (shortcut && (shortcut->c_in != conv1.c_in || shortcut->c_out != conv2.c_out))
+    throw std::invalid_argument("basic_block: the shortcut does not map c_in to c_out");
+  // The intermediate tensors stay in position order: one permutation in, one scatter out.
+  const int64_t n = x.size();
+  FeatureMatrix xs(n, x.channels()), h(n, conv1.c_out), out(n, conv2.c_out);
+  if (n == 0) return x.replace(std::move(out));
+  ThreadPool* pool = m.pool();
+  permute_rows(x.feats.data(), x.channels(), *map.in_order, xs.data(), pool);
+  run_map(map, xs.data(), conv1, nullptr, nullptr, true, h.data(), nullptr, pool, ConvAlgorithm::kAuto);
+  const FeatureMatrix s = shortcut ? linear(xs, *shortcut, Epilogue{}, pool) : FeatureMatrix();
+  run_map(map, h.data(), conv2, shortcut ? s.data() : xs.data(), nullptr, true, out.data(), map.out_order->data(), pool,
+          ConvAlgorithm::kAuto);
   return x.replace(std::move(out));
 }
 

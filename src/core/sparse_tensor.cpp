@@ -170,12 +170,143 @@ int64_t KernelMap::bytes() const {
                               tile_begin.size() * sizeof(int64_t));
 }
 
-// ---------------------------------------------------------------- map building helpers
+const CoordHash& CoordinateSet::hash() const {
+  std::call_once(hash_once_, [this] {
+    const int64_t n = size();
+    std::vector<uint64_t> keys(static_cast<size_t>(n));
+    for (int64_t r = 0; r < n; ++r) keys[r] = pack_unchecked(site(r), dim);
+    hash_.build(keys.data(), n, nullptr);
+  });
+  return hash_;
+}
+
+// ---------------------------------------------------------------- sorting
 namespace {
 
-/// Tile index of a map whose taps are sorted by output row.
+/// Stable sort of n sites by (t, z, y, x) (x fastest, i.e. ascending packed key): order[i] is
+/// the item at sorted position i. LSD radix sort on a compact key (bounding-box relative
+/// coordinates), 11-bit digits, constant digits skipped.
+void sort_sites(const int32_t* coords, int64_t n, int dim, std::vector<int32_t>& order) {
+  order.resize(static_cast<size_t>(n));
+  if (n == 0) return;
+  int32_t lo[kMaxSparseDim], hi[kMaxSparseDim];
+  for (int d = 0; d < dim; ++d) lo[d] = hi[d] = coords[d];
+  for (int64_t i = 1; i < n; ++i)
+    for (int d = 0; d < dim; ++d) {
+      lo[d] = std::min(lo[d], coords[i * dim + d]);
+      hi[d] = std::max(hi[d], coords[i * dim + d]);
+    }
+  int shift[kMaxSparseDim], total = 0;
+  for (int d = 0; d < dim; ++d) {
+    shift[d] = total;
+    const uint64_t range = static_cast<uint64_t>(int64_t(hi[d]) - lo[d]);
+    int bits = 0;
+    while (bits < 64 && (range >> bits)) ++bits;
+    total += bits;
+  }
+  if (total > 64) throw std::out_of_range("coordinate ranges too large to sort");
+  std::vector<uint64_t> key(static_cast<size_t>(n)), key2(static_cast<size_t>(n));
+  std::vector<int32_t> idx2(static_cast<size_t>(n));
+  for (int64_t i = 0; i < n; ++i) {
+    uint64_t k = 0;
+    for (int d = 0; d < dim; ++d) k |= static_cast<uint64_t>(int64_t(coords[i * dim + d]) - lo[d]) << shift[d];
+    key[i] = k;
+    order[i] = static_cast<int32_t>(i);
+  }
+  constexpr int kBits = 11, kBuckets = 1 << kBits;
+  std::vector<int64_t> count(kBuckets);
+  for (int sh = 0; sh < total; sh += kBits) {
+    std::fill(count.begin(), count.end(), 0);
+    for (int64_t i = 0; i < n; ++i) ++count[(key[i] >> sh) & (kBuckets - 1)];
+    if (count[(key[0] >> sh) & (kBuckets - 1)] == n) continue;  // constant digit
+    int64_t run = 0;
+    for (int b = 0; b < kBuckets; ++b) {
+      const int64_t c = count[b];
+      count[b] = run;
+      run += c;
+    }
+    for (int64_t i = 0; i < n; ++i) {
+      const int64_t dst = count[(key[i] >> sh) & (kBuckets - 1)]++;
+      key2[dst] = key[i];
+      idx2[dst] = order[i];
+    }
+    key.swap(key2);
+    order.swap(idx2);
+  }
+}
+
+/// Distinct sites of m items in order of first appearance, through one sort.
+struct Unique {
+  std::vector<int32_t> sorted;         // items in sorted (position) order, stable
+  std::vector<int32_t> run_of_item;    // item -> position of its site
+  std::vector<int32_t> site_of_run;    // position -> site
+  std::vector<int32_t> first_of_site;  // site -> its first item
+  int64_t n_sites() const { return static_cast<int64_t>(first_of_site.size()); }
+};
+
+Unique unique_first(const int32_t* coords, int64_t m, int dim) {
+  Unique u;
+  sort_sites(coords, m, dim, u.sorted);
+  u.run_of_item.resize(static_cast<size_t>(m));
+  std::vector<int32_t> first_of_run;
+  for (int64_t i = 0; i < m; ++i) {
+    const int32_t item = u.sorted[i];
+    if (i == 0 || std::memcmp(coords + int64_t(item) * dim, coords + int64_t(u.sorted[i - 1]) * dim,
+                              sizeof(int32_t) * dim) != 0)
+      first_of_run.push_back(item);  // stable sort: the first item of a run is its smallest
+    u.run_of_item[item] = static_cast<int32_t>(first_of_run.size()) - 1;
+  }
+  u.site_of_run.resize(first_of_run.size());
+  u.first_of_site.reserve(first_of_run.size());
+  for (int64_t p = 0; p < m; ++p) {
+    const int32_t r = u.run_of_item[p];
+    if (first_of_run[r] == p) {
+      u.site_of_run[r] = static_cast<int32_t>(u.first_of_site.size());
+      u.first_of_site.push_back(static_cast<int32_t>(p));
+    }
+  }
+  return u;
+}
+
+void compute_bbox(CoordinateSet& s) {
+  const int64_t n = s.size();
+  for (int d = 0; d < s.dim; ++d) {
+    s.lo[d] = n ? std::numeric_limits<int32_t>::max() : 0;
+    s.hi[d] = n ? std::numeric_limits<int32_t>::min() : 0;
+  }
+  for (int64_t r = 0; r < n; ++r) {
+    const int32_t* c = s.site(r);
+    for (int d = 0; d < s.dim; ++d) {
+      s.lo[d] = std::min(s.lo[d], c[d]);
+      s.hi[d] = std::max(s.hi[d], c[d]);
+    }
+  }
+}
+
+/// rank and sorted_keys from order (the sites must be packable).
+void finish_set(CoordinateSet& s, std::vector<int32_t> order) {
+  const int64_t n = s.size();
+  s.rank.resize(static_cast<size_t>(n));
+  s.sorted_keys.resize(static_cast<size_t>(n));
+  for (int64_t p = 0; p < n; ++p) {
+    s.rank[order[p]] = static_cast<int32_t>(p);
+    s.sorted_keys[p] = pack_unchecked(s.site(order[p]), s.dim);
+  }
+  s.order = std::make_shared<const std::vector<int32_t>>(std::move(order));
+  compute_bbox(s);
+}
+
+// ---------------------------------------------------------------- map building helpers
+/// Tile size: a power of two (>= tile_rows, at most 2^20).
+int tile_size(int tile_rows) {
+  int t = 1;
+  while (t < tile_rows && t < (1 << 20)) t *= 2;
+  return t;
+}
+
+/// Tile index of a map whose taps are sorted by output position.
 void build_tiles(KernelMap& m, int tile_rows, ThreadPool* pool) {
-  m.tile_rows = std::max(1, tile_rows);
+  m.tile_rows = tile_size(tile_rows);
   const int64_t n_tiles = m.num_tiles();
   const int K = m.volume;
   m.tile_begin.assign(static_cast<size_t>((n_tiles + 1) * K), 0);
@@ -192,265 +323,335 @@ void build_tiles(KernelMap& m, int tile_rows, ThreadPool* pool) {
   });
 }
 
-/// dst = the pairs of src swapped (in <-> out) and sorted by their new output row; rows of the
-/// new output side are < n_new_out and distinct within src (one tap's pairs).
-void swap_sorted(const KernelPair* src, int64_t n, KernelPair* dst, int64_t n_new_out, std::vector<int32_t>& place) {
-  if (n == 0) return;
-  if (n * 16 < n_new_out) {
-    for (int64_t p = 0; p < n; ++p) dst[p] = KernelPair{src[p].out, src[p].in};
-    std::sort(dst, dst + n, [](const KernelPair& a, const KernelPair& b) { return a.out < b.out; });
-    return;
-  }
-  place.assign(static_cast<size_t>(n_new_out), -1);
-  for (int64_t p = 0; p < n; ++p) place[src[p].in] = src[p].out;
-  int64_t w = 0;
-  for (int64_t r = 0; r < n_new_out; ++r)
-    if (place[r] >= 0) dst[w++] = KernelPair{place[r], static_cast<int32_t>(r)};
-}
-
-struct TapQuery {
-  int tap;         // tap index in the kernel
-  int64_t delta;   // key difference (valid on the fast path)
-  Vec4i off;       // coordinate offset
-};
-
-/// Queries out-site + sign · off_k in `src` for the given taps; returns per-chunk pair lists.
-/// chunk_counts[c * n_q + q] = pairs of query q in chunk c; chunk_pairs[c] sorted by query, then row.
-void query_pairs(const CoordinateSet& src, const CoordinateSet& dst, const std::vector<TapQuery>& queries,
-                 const MapBuildOptions& opt, ThreadPool* pool, std::vector<std::vector<KernelPair>>& chunk_pairs,
-                 std::vector<int64_t>& chunk_counts) {
-  const int dim = dst.dim;
-  const int64_t n_out = dst.size();
-  const int nq = static_cast<int>(queries.size());
-  const int64_t chunk = std::max(1, opt.chunk_rows);
-  const int64_t n_chunks = (n_out + chunk - 1) / chunk;
-  chunk_pairs.assign(static_cast<size_t>(n_chunks), {});
-  chunk_counts.assign(static_cast<size_t>(n_chunks * nq), 0);
-  if (n_out == 0 || nq == 0 || src.size() == 0) return;
-
-  // Fast path: every query of every site stays packable, so key(c + off) = key(c) + delta.
-  bool fast = true;
-  for (const TapQuery& q : queries)
-    for (int d = 0; d < dim; ++d) {
-      const int64_t lo = int64_t(dst.lo[d]) + q.off[d], hi = int64_t(dst.hi[d]) + q.off[d];
-      if (lo < -kCoordLimit || hi > kCoordLimit) fast = false;
-    }
-
-  std::vector<std::vector<uint32_t>> scratch_q(pool_size(pool));    // query index per hit
-  std::vector<std::vector<KernelPair>> scratch_p(pool_size(pool));  // pair per hit
-  const CoordHash& hash = src.hash;
-
-  parallel_ranges(pool, n_out, chunk, [&](int64_t b, int64_t e, int worker) {
-    auto& hq = scratch_q[worker];
-    auto& hp = scratch_p[worker];
-    hq.clear();
-    hp.clear();
-    int64_t* counts = chunk_counts.data() + (b / chunk) * nq;
-    uint64_t keys[2][256];
-    const bool batched = fast && nq <= 256;
-    auto site_keys = [&](int64_t o, uint64_t* out_keys) {
-      const uint64_t base = pack_unchecked(dst.site(o), dim);
-      for (int q = 0; q < nq; ++q) {
-        out_keys[q] = base + static_cast<uint64_t>(queries[q].delta);
-        if (opt.prefetch) hash.prefetch(out_keys[q]);
-      }
-    };
-    if (batched) site_keys(b, keys[0]);
-    for (int64_t o = b; o < e; ++o) {
-      if (batched) {
-        const uint64_t* cur = keys[(o - b) & 1];
-        if (o + 1 < e) site_keys(o + 1, keys[(o + 1 - b) & 1]);  // prefetch the next site
-        for (int q = 0; q < nq; ++q) {
-          const int32_t i = hash.find(cur[q]);
-          if (i >= 0) {
-            hq.push_back(static_cast<uint32_t>(q));
-            hp.push_back(KernelPair{i, static_cast<int32_t>(o)});
-          }
-        }
-      } else {
-        const int32_t* c = dst.site(o);
-        for (int q = 0; q < nq; ++q) {
-          int32_t s[kMaxSparseDim];
-          for (int d = 0; d < dim; ++d) {
-            const int64_t v = int64_t(c[d]) + queries[q].off[d];
-            s[d] = static_cast<int32_t>(std::clamp<int64_t>(v, -kCoordLimit - 1, kCoordLimit + 1));
-          }
-          const int32_t i = src.find(s);
-          if (i >= 0) {
-            hq.push_back(static_cast<uint32_t>(q));
-            hp.push_back(KernelPair{i, static_cast<int32_t>(o)});
-          }
-        }
-      }
-    }
-    // counting sort by query (stable: rows stay ascending)
-    for (uint32_t q : hq) ++counts[q];
-    std::vector<int64_t> start(static_cast<size_t>(nq) + 1, 0);
-    for (int q = 0; q < nq; ++q) start[q + 1] = start[q] + counts[q];
-    auto& outp = chunk_pairs[b / chunk];
-    outp.resize(hp.size());
-    for (size_t h = 0; h < hp.size(); ++h) outp[start[hq[h]]++] = hp[h];
-  });
-}
-
-std::vector<TapQuery> make_queries(const Kernel& kernel, const Vec4i& dilation, int sign, int dim,
-                                   const std::vector<int>& taps) {
-  std::vector<TapQuery> qs;
-  qs.reserve(taps.size());
-  for (int k : taps) {
-    TapQuery q;
-    q.tap = k;
-    q.off = Vec4i{0, 0, 0, 0};
-    const Vec4i t = kernel.tap(k);
-    int64_t delta = 0;
-    for (int d = 0; d < dim; ++d) {
-      q.off[d] = sign * t[d] * dilation[d];
-      delta += static_cast<int64_t>(q.off[d]) * (int64_t(1) << (kCoordBits * d));
-    }
-    q.delta = delta;
-    qs.push_back(q);
-  }
-  return qs;
-}
-
-/// Copies the per-chunk query results into the map's tap lists. tap_of_query[q] = tap index.
-void scatter_chunks(KernelMap& m, const std::vector<std::vector<KernelPair>>& chunk_pairs,
-                    const std::vector<int64_t>& chunk_counts, const std::vector<int>& tap_of_query,
-                    ThreadPool* pool) {
-  const int nq = static_cast<int>(tap_of_query.size());
-  const int64_t n_chunks = static_cast<int64_t>(chunk_pairs.size());
-  // destination of (chunk, query)
-  std::vector<int64_t> dest(static_cast<size_t>(n_chunks * nq));
-  for (int q = 0; q < nq; ++q) {
-    int64_t run = m.tap_begin[tap_of_query[q]];
-    for (int64_t c = 0; c < n_chunks; ++c) {
-      dest[c * nq + q] = run;
-      run += chunk_counts[c * nq + q];
-    }
-  }
-  parallel_ranges(pool, n_chunks, 1, [&](int64_t c0, int64_t c1, int) {
-    for (int64_t c = c0; c < c1; ++c) {
-      const KernelPair* src = chunk_pairs[c].data();
-      for (int q = 0; q < nq; ++q) {
-        const int64_t n = chunk_counts[c * nq + q];
-        std::copy(src, src + n, m.pairs.data() + dest[c * nq + q]);
-        src += n;
-      }
-    }
-  });
-}
-
 void check_pair_counts(const KernelMap& m) {
   for (int k = 0; k < m.volume; ++k)
     if (m.tap_pairs(k) > std::numeric_limits<int32_t>::max())
       throw std::length_error("kernel map tap with more than 2^31 - 1 pairs");
 }
 
-/// General map: for every output site and tap, query o + sign · off_k in the input set.
-std::unique_ptr<KernelMap> build_query_map(const CoordinateSet& src, const CoordinateSet& dst, const Kernel& kernel,
-                                           const Vec4i& dilation, int sign, const MapBuildOptions& opt,
-                                           ThreadPool* pool) {
+/// Coordinate offset of tap k.
+Vec4i tap_offset(const Kernel& kernel, int k, const Vec4i& dilation, int sign) {
+  Vec4i off = kernel.tap(k);
+  for (int d = 0; d < kernel.dim; ++d) off[d] *= sign * dilation[d];
+  return off;
+}
+
+/// Key difference of an offset (valid where no field leaves its range).
+uint64_t key_delta(const Vec4i& off, int dim) {
+  int64_t delta = 0;
+  for (int d = 0; d < dim; ++d) delta += static_cast<int64_t>(off[d]) * (int64_t(1) << (kCoordBits * d));
+  return static_cast<uint64_t>(delta);
+}
+
+/// True when every output site plus every tap offset stays packable.
+bool offsets_stay_packable(const CoordinateSet& dst, const Kernel& kernel, const Vec4i& dilation, int sign) {
+  if (dst.size() == 0) return true;
+  for (int k = 0; k < kernel.volume(); ++k) {
+    const Vec4i off = tap_offset(kernel, k, dilation, sign);
+    for (int d = 0; d < dst.dim; ++d)
+      if (int64_t(dst.lo[d]) + off[d] < -kCoordLimit || int64_t(dst.hi[d]) + off[d] > kCoordLimit) return false;
+  }
+  return true;
+}
+
+/// Per-chunk results of a build: pairs tagged with their tap, in emission order.
+struct ChunkPairs {
+  std::vector<uint16_t> tap;
+  std::vector<KernelPair> pair;
+};
+
+/// Assembles a map from per-chunk results of the computed taps (emission order inside a chunk
+/// must be ascending output position per tap). mirror: tap K−1−k is tap k swapped, the centre
+/// the identity (submanifold maps of symmetric kernels).
+std::unique_ptr<KernelMap> assemble(const CoordinateSet& src, const CoordinateSet& dst, int K,
+                                    std::vector<ChunkPairs>& chunks, bool mirror, const MapBuildOptions& opt,
+                                    ThreadPool* pool) {
   auto m = std::make_unique<KernelMap>();
-  const int K = kernel.volume();
   m->volume = K;
   m->n_in = src.size();
   m->n_out = dst.size();
-  std::vector<int> taps(K);
-  std::iota(taps.begin(), taps.end(), 0);
-  const auto queries = make_queries(kernel, dilation, sign, dst.dim, taps);
-  std::vector<std::vector<KernelPair>> chunk_pairs;
-  std::vector<int64_t> chunk_counts;
-  query_pairs(src, dst, queries, opt, pool, chunk_pairs, chunk_counts);
-  m->tap_begin.assign(K + 1, 0);
-  const int64_t n_chunks = static_cast<int64_t>(chunk_pairs.size());
-  for (int k = 0; k < K; ++k) {
-    int64_t n = 0;
-    for (int64_t c = 0; c < n_chunks; ++c) n += chunk_counts[c * K + k];
-    m->tap_begin[k + 1] = m->tap_begin[k] + n;
-  }
-  m->pairs.resize(static_cast<size_t>(m->tap_begin[K]));
-  scatter_chunks(*m, chunk_pairs, chunk_counts, taps, pool);
-  check_pair_counts(*m);
-  build_tiles(*m, opt.tile_rows, pool);
-  return m;
-}
-
-/// Submanifold map of a symmetric kernel: query taps k < K/2, the centre is the identity and
-/// tap K − 1 − k is tap k transposed.
-std::unique_ptr<KernelMap> build_symmetric_map(const CoordinateSet& s, const Kernel& kernel, const Vec4i& dilation,
-                                               const MapBuildOptions& opt, ThreadPool* pool) {
-  auto m = std::make_unique<KernelMap>();
-  const int K = kernel.volume();
-  const int half = K / 2;  // K is odd
-  m->volume = K;
-  m->n_in = m->n_out = s.size();
-  const int64_t n = s.size();
-  std::vector<int> taps(half);
-  std::iota(taps.begin(), taps.end(), 0);
-  const auto queries = make_queries(kernel, dilation, +1, s.dim, taps);
-  std::vector<std::vector<KernelPair>> chunk_pairs;
-  std::vector<int64_t> chunk_counts;
-  query_pairs(s, s, queries, opt, pool, chunk_pairs, chunk_counts);
-  const int64_t n_chunks = static_cast<int64_t>(chunk_pairs.size());
+  m->in_order = src.order;
+  m->out_order = dst.order;
+  const int64_t n_chunks = static_cast<int64_t>(chunks.size());
+  // counts per (chunk, tap)
+  std::vector<int64_t> counts(static_cast<size_t>(n_chunks * K), 0);
+  parallel_ranges(pool, n_chunks, 1, [&](int64_t c0, int64_t c1, int) {
+    for (int64_t c = c0; c < c1; ++c)
+      for (uint16_t t : chunks[c].tap) ++counts[c * K + t];
+  });
   std::vector<int64_t> count(K, 0);
-  for (int k = 0; k < half; ++k) {
-    for (int64_t c = 0; c < n_chunks; ++c) count[k] += chunk_counts[c * half + k];
-    count[K - 1 - k] = count[k];
+  for (int64_t c = 0; c < n_chunks; ++c)
+    for (int k = 0; k < K; ++k) count[k] += counts[c * K + k];
+  const int centre = K / 2;
+  if (mirror) {
+    for (int k = 0; k < centre; ++k) count[K - 1 - k] = count[k];
+    count[centre] = dst.size();
   }
-  count[half] = n;
   m->tap_begin.assign(K + 1, 0);
   for (int k = 0; k < K; ++k) m->tap_begin[k + 1] = m->tap_begin[k] + count[k];
   m->pairs.resize(static_cast<size_t>(m->tap_begin[K]));
-  scatter_chunks(*m, chunk_pairs, chunk_counts, taps, pool);
-  chunk_pairs.clear();
-  chunk_pairs.shrink_to_fit();
-  // centre: identity
-  KernelPair* centre = m->pairs.data() + m->tap_begin[half];
-  parallel_ranges(pool, n, 65536, [&](int64_t b, int64_t e, int) {
-    for (int64_t r = b; r < e; ++r) centre[r] = KernelPair{static_cast<int32_t>(r), static_cast<int32_t>(r)};
+  // destinations of (chunk, tap), then copy (a chunk's pairs of one tap stay in order)
+  std::vector<int64_t> dest(static_cast<size_t>(n_chunks * K));
+  for (int k = 0; k < K; ++k) {
+    int64_t run = m->tap_begin[k];
+    for (int64_t c = 0; c < n_chunks; ++c) {
+      dest[c * K + k] = run;
+      run += counts[c * K + k];
+    }
+  }
+  parallel_ranges(pool, n_chunks, 1, [&](int64_t c0, int64_t c1, int) {
+    for (int64_t c = c0; c < c1; ++c) {
+      int64_t* d = dest.data() + c * K;
+      const ChunkPairs& cp = chunks[c];
+      for (size_t h = 0; h < cp.pair.size(); ++h) m->pairs[d[cp.tap[h]]++] = cp.pair[h];
+    }
   });
-  // mirrors
-  std::vector<std::vector<int32_t>> place(pool_size(pool));
-  parallel_ranges(pool, half, 1, [&](int64_t k0, int64_t k1, int worker) {
-    for (int64_t k = k0; k < k1; ++k)
-      swap_sorted(m->tap(static_cast<int>(k)), count[k], m->pairs.data() + m->tap_begin[K - 1 - k], n, place[worker]);
-  });
+  chunks.clear();
+  chunks.shrink_to_fit();
+  if (mirror) {
+    KernelPair* ctr = m->pairs.data() + m->tap_begin[centre];
+    parallel_ranges(pool, dst.size(), 65536, [&](int64_t b, int64_t e, int) {
+      for (int64_t r = b; r < e; ++r) ctr[r] = KernelPair{static_cast<int32_t>(r), static_cast<int32_t>(r)};
+    });
+    // tap K−1−k = tap k swapped: in positions both sides of a tap are monotone, so the swapped
+    // list is already sorted by its new output
+    parallel_ranges(pool, centre, 1, [&](int64_t k0, int64_t k1, int) {
+      for (int64_t k = k0; k < k1; ++k) {
+        const KernelPair* s = m->tap(static_cast<int>(k));
+        KernelPair* d = m->pairs.data() + m->tap_begin[K - 1 - k];
+        for (int64_t p = 0; p < count[k]; ++p) d[p] = KernelPair{s[p].out, s[p].in};
+      }
+    });
+  }
   check_pair_counts(*m);
   build_tiles(*m, opt.tile_rows, pool);
   return m;
 }
 
-/// The transpose of `fwd` (n_in and n_out swapped, every tap swapped and sorted by new output).
+/// Taps a build computes: all, or (mirror) those below the centre.
+std::vector<int> computed_taps(int K, bool mirror) {
+  std::vector<int> taps;
+  for (int k = 0; k < (mirror ? K / 2 : K); ++k) taps.push_back(k);
+  return taps;
+}
+
+/// Merge build: for every (y, z, t) offset of the kernel ("row group") the output keys shifted
+/// by it are ascending, so one forward-only pointer into the input's sorted keys finds, for each
+/// output, the window of x offsets. Needs offsets_stay_packable(dst). Two passes over fixed
+/// chunks of output positions: the first counts the pairs per (tile, tap) (which is also the
+/// tile index), the second repeats the merge and writes every pair in place.
+std::unique_ptr<KernelMap> build_merge(const CoordinateSet& src, const CoordinateSet& dst, const Kernel& kernel,
+                                       const Vec4i& dilation, int sign, bool mirror, const MapBuildOptions& opt,
+                                       ThreadPool* pool) {
+  const int K = kernel.volume();
+  const int kx = kernel.size[0];
+  const int n_groups = K / kx;
+  const int dim = dst.dim;
+  if (sign != 1) throw std::logic_error("build_merge: only forward maps");
+  const int64_t dilx = dilation[0];
+  int dil_shift = -1;
+  for (int b = 0; b < 31; ++b)
+    if (dilx == (int64_t(1) << b)) dil_shift = b;
+  struct Group {
+    uint64_t delta;        // key delta of the (y, z, t) part
+    int64_t dx_lo, dx_hi;  // x offsets of its first/last computed tap (ascending)
+    int k0, n;             // first computed tap, number of computed taps (consecutive jx)
+  };
+  std::vector<Group> groups;
+  const int limit = mirror ? K / 2 : K;
+  for (int g = 0; g < n_groups; ++g) {
+    const int k0 = g * kx;
+    const int n = std::min(kx, limit - k0);
+    if (n <= 0) break;
+    Vec4i off = tap_offset(kernel, k0, dilation, sign);
+    off[0] = 0;
+    const int64_t a = (0 - kernel.pad[0]) * dilx, b = (n - 1 - kernel.pad[0]) * dilx;
+    groups.push_back(Group{key_delta(off, dim), std::min(a, b), std::max(a, b), k0, n});
+  }
+  const uint64_t* A = src.sorted_keys.data();
+  const uint64_t* B = dst.sorted_keys.data();
+  const int64_t nA = src.size(), nB = dst.size();
+
+  auto m = std::make_unique<KernelMap>();
+  m->volume = K;
+  m->n_in = nA;
+  m->n_out = nB;
+  m->in_order = src.order;
+  m->out_order = dst.order;
+  m->tile_rows = tile_size(opt.tile_rows);
+  const int64_t TR = m->tile_rows;
+  int tr_shift = 0;
+  while ((int64_t(1) << tr_shift) < TR) ++tr_shift;
+  const int64_t n_tiles = m->num_tiles();
+  const int64_t chunk = std::max<int64_t>(1, (std::max(1, opt.chunk_rows) + TR - 1) / TR) * TR;
+
+  // the merge of output positions [p0, p1) (p0 a multiple of TR): emit(tap, q, p) per pair
+  auto merge = [&](int64_t p0, int64_t p1, auto&& emit) {
+    if (nA == 0) return;
+    for (const Group& g : groups) {
+      int64_t q = std::lower_bound(A, A + nA, B[p0] + g.delta + static_cast<uint64_t>(g.dx_lo)) - A;
+      for (int64_t p = p0; p < p1; ++p) {
+        const uint64_t base = B[p] + g.delta;
+        const uint64_t lo = base + static_cast<uint64_t>(g.dx_lo), hi = base + static_cast<uint64_t>(g.dx_hi);
+        while (q < nA && A[q] < lo) ++q;
+        for (int64_t q2 = q; q2 < nA && A[q2] <= hi; ++q2) {
+          const int64_t dx = static_cast<int64_t>(A[q2] - base);
+          int jx;
+          if (dil_shift >= 0) {  // power-of-two dilation: no division
+            if (dx & (dilx - 1)) continue;
+            jx = static_cast<int>(dx >> dil_shift) + kernel.pad[0];
+          } else {
+            if (dx % dilx) continue;
+            jx = static_cast<int>(dx / dilx) + kernel.pad[0];
+          }
+          if (jx < 0 || jx >= g.n) continue;
+          emit(g.k0 + jx, q2, p);
+        }
+      }
+    }
+  };
+
+  // pass 1: pairs per (tile, tap)
+  std::vector<int64_t> tb(static_cast<size_t>((n_tiles + 1) * K), 0);
+  parallel_ranges(pool, nB, chunk, [&](int64_t p0, int64_t p1, int) {
+    merge(p0, p1, [&](int k, int64_t, int64_t p) { ++tb[(p >> tr_shift) * K + k]; });
+  });
+  // tap sizes, then every computed tap's tile index as a prefix over tiles
+  std::vector<int64_t> count(K, 0);
+  for (int64_t t = 0; t < n_tiles; ++t)
+    for (int k = 0; k < limit; ++k) count[k] += tb[t * K + k];
+  const int centre = K / 2;
+  if (mirror) {
+    for (int k = 0; k < centre; ++k) count[K - 1 - k] = count[k];
+    count[centre] = nB;
+  }
+  m->tap_begin.assign(K + 1, 0);
+  for (int k = 0; k < K; ++k) m->tap_begin[k + 1] = m->tap_begin[k] + count[k];
+  for (int k = 0; k < limit; ++k) {
+    int64_t run = m->tap_begin[k];
+    for (int64_t t = 0; t <= n_tiles; ++t) {
+      const int64_t c = t < n_tiles ? tb[t * K + k] : 0;
+      tb[t * K + k] = run;
+      run += c;
+    }
+  }
+  m->pairs.resize(static_cast<size_t>(m->tap_begin[K]));
+  KernelPair* pairs = m->pairs.data();
+
+  // pass 2: the pairs, in place
+  parallel_ranges(pool, nB, chunk, [&](int64_t p0, int64_t, int) {
+    std::vector<int64_t> cursor(tb.begin() + (p0 / TR) * K, tb.begin() + (p0 / TR) * K + K);
+    const int64_t p1 = std::min(nB, p0 + chunk);
+    merge(p0, p1, [&](int k, int64_t q, int64_t p) {
+      pairs[cursor[k]++] = KernelPair{static_cast<int32_t>(q), static_cast<int32_t>(p)};
+    });
+  });
+
+  if (mirror) {
+    // centre: the identity; tap K−1−k: tap k swapped (both sides of a tap are monotone, so the
+    // swapped list is sorted by its new output position)
+    KernelPair* ctr = pairs + m->tap_begin[centre];
+    parallel_ranges(pool, nB, 65536, [&](int64_t b, int64_t e, int) {
+      for (int64_t r = b; r < e; ++r) ctr[r] = KernelPair{static_cast<int32_t>(r), static_cast<int32_t>(r)};
+    });
+    for (int64_t t = 0; t <= n_tiles; ++t) tb[t * K + centre] = m->tap_begin[centre] + std::min(t * TR, nB);
+    parallel_ranges(pool, centre, 1, [&](int64_t k0, int64_t k1, int) {
+      for (int64_t k = k0; k < k1; ++k) {
+        const int64_t km = K - 1 - k;
+        const KernelPair* s = pairs + m->tap_begin[k];
+        KernelPair* d = pairs + m->tap_begin[km];
+        for (int64_t p = 0; p < count[k]; ++p) d[p] = KernelPair{s[p].out, s[p].in};
+        int64_t p = 0;
+        for (int64_t t = 0; t <= n_tiles; ++t) {
+          while (p < count[k] && d[p].out < t * TR) ++p;
+          tb[t * K + km] = m->tap_begin[km] + p;
+        }
+      }
+    });
+  }
+  m->tile_begin = std::move(tb);
+  check_pair_counts(*m);
+  return m;
+}
+
+/// Hash build: for every output site (in position order) and computed tap, probe the input's
+/// hash; works for any offsets (queries outside the packable range are absent).
+std::unique_ptr<KernelMap> build_hash(const CoordinateSet& src, const CoordinateSet& dst, const Kernel& kernel,
+                                      const Vec4i& dilation, int sign, bool mirror, const MapBuildOptions& opt,
+                                      ThreadPool* pool) {
+  const int K = kernel.volume();
+  const int dim = dst.dim;
+  const std::vector<int> taps = computed_taps(K, mirror);
+  const int nq = static_cast<int>(taps.size());
+  std::vector<Vec4i> offs(nq);
+  std::vector<uint64_t> deltas(nq);
+  for (int q = 0; q < nq; ++q) {
+    offs[q] = tap_offset(kernel, taps[q], dilation, sign);
+    deltas[q] = key_delta(offs[q], dim);
+  }
+  const bool fast = offsets_stay_packable(dst, kernel, dilation, sign);
+  const CoordHash& hash = src.hash();
+  const std::vector<int32_t>& order = *dst.order;
+  const int64_t nB = dst.size();
+  const int64_t chunk = std::max(1, opt.chunk_rows);
+  std::vector<ChunkPairs> chunks(static_cast<size_t>((nB + chunk - 1) / chunk));
+  if (src.size() > 0)
+    parallel_ranges(pool, nB, chunk, [&](int64_t p0, int64_t p1, int) {
+      ChunkPairs& cp = chunks[p0 / chunk];
+      // emission must be ascending in position per tap: collect per tap, then append
+      std::vector<std::vector<KernelPair>> per(nq);
+      std::vector<uint64_t> keys(2 * static_cast<size_t>(nq));
+      auto site_keys = [&](int64_t p, uint64_t* out) {
+        const uint64_t base = dst.sorted_keys[p];
+        for (int q = 0; q < nq; ++q) {
+          out[q] = base + deltas[q];
+          if (opt.prefetch) hash.prefetch(out[q]);
+        }
+      };
+      if (fast) site_keys(p0, keys.data());
+      for (int64_t p = p0; p < p1; ++p) {
+        if (fast) {
+          const uint64_t* cur = keys.data() + ((p - p0) & 1) * nq;
+          if (p + 1 < p1) site_keys(p + 1, keys.data() + ((p + 1 - p0) & 1) * nq);
+          for (int q = 0; q < nq; ++q) {
+            const int32_t i = hash.find(cur[q]);
+            if (i >= 0) per[q].push_back(KernelPair{src.rank[i], static_cast<int32_t>(p)});
+          }
+        } else {
+          const int32_t* c = dst.site(order[p]);
+          for (int q = 0; q < nq; ++q) {
+            int32_t s[kMaxSparseDim];
+            for (int d = 0; d < dim; ++d)
+              s[d] = static_cast<int32_t>(
+                  std::clamp<int64_t>(int64_t(c[d]) + offs[q][d], -kCoordLimit - 1, kCoordLimit + 1));
+            const int32_t i = src.find(s);
+            if (i >= 0) per[q].push_back(KernelPair{src.rank[i], static_cast<int32_t>(p)});
+          }
+        }
+      }
+      for (int q = 0; q < nq; ++q) {
+        cp.tap.insert(cp.tap.end(), per[q].size(), static_cast<uint16_t>(taps[q]));
+        cp.pair.insert(cp.pair.end(), per[q].begin(), per[q].end());
+      }
+    });
+  return assemble(src, dst, K, chunks, mirror, opt, pool);
+}
+
+/// The transpose of `fwd`: each tap swapped (still sorted, see assemble), orders swapped.
 std::unique_ptr<KernelMap> transpose_map(const KernelMap& fwd, const MapBuildOptions& opt, ThreadPool* pool) {
   auto m = std::make_unique<KernelMap>();
   m->volume = fwd.volume;
   m->n_in = fwd.n_out;
   m->n_out = fwd.n_in;
+  m->in_order = fwd.out_order;
+  m->out_order = fwd.in_order;
   m->tap_begin = fwd.tap_begin;
   m->pairs.resize(fwd.pairs.size());
-  std::vector<std::vector<int32_t>> place(pool_size(pool));
-  parallel_ranges(pool, fwd.volume, 1, [&](int64_t k0, int64_t k1, int worker) {
-    for (int64_t k = k0; k < k1; ++k)
-      swap_sorted(fwd.tap(static_cast<int>(k)), fwd.tap_pairs(static_cast<int>(k)),
-                  m->pairs.data() + m->tap_begin[k], m->n_out, place[worker]);
+  parallel_ranges(pool, fwd.num_pairs(), 65536, [&](int64_t b, int64_t e, int) {
+    for (int64_t p = b; p < e; ++p) m->pairs[p] = KernelPair{fwd.pairs[p].out, fwd.pairs[p].in};
   });
   build_tiles(*m, opt.tile_rows, pool);
   return m;
-}
-
-void compute_bbox(CoordinateSet& s) {
-  const int64_t n = s.size();
-  for (int d = 0; d < s.dim; ++d) {
-    s.lo[d] = n ? std::numeric_limits<int32_t>::max() : 0;
-    s.hi[d] = n ? std::numeric_limits<int32_t>::min() : 0;
-  }
-  for (int64_t r = 0; r < n; ++r) {
-    const int32_t* c = s.site(r);
-    for (int d = 0; d < s.dim; ++d) {
-      s.lo[d] = std::min(s.lo[d], c[d]);
-      s.hi[d] = std::max(s.hi[d], c[d]);
-    }
-  }
 }
 
 }  // namespace
@@ -476,37 +677,33 @@ int CoordinateManager::add(int dim, std::vector<int32_t> coords, const Vec4i& st
   const int64_t n = s->size();
   if (n > std::numeric_limits<int32_t>::max())
     throw std::invalid_argument("a coordinate set holds at most 2^31 - 1 sites");
-  std::vector<uint64_t> keys(static_cast<size_t>(n));
   const CoordinateSet& cs = *s;
   parallel_ranges(pool_, n, 65536, [&](int64_t b, int64_t e, int) {
     for (int64_t r = b; r < e; ++r) {
       const int32_t* c = cs.site(r);
       for (int d = 0; d < dim; ++d) {
-        if (floor_mod(c[d], cs.stride[d]) != 0)
+        if (cs.stride[d] != 1 && c[d] % cs.stride[d] != 0)
           throw std::invalid_argument("site " + site_string(c, dim) + " (row " + std::to_string(r) +
                                       ") is not a multiple of the tensor stride");
         if (cs.shape) {
           const int64_t cell = c[d] / cs.stride[d];
-          if (cell < 0 || cell >= (*cs.shape)[d])
+          if (c[d] < 0 || cell >= (*cs.shape)[d])
             throw std::invalid_argument("site " + site_string(c, dim) + " (row " + std::to_string(r) +
                                         ") lies outside the bounded shape");
         }
       }
-      keys[r] = pack(c, dim);
+      pack(c, dim);  // throws std::out_of_range
     }
   });
-  try {
-    s->hash.build(keys.data(), n, pool_);
-  } catch (const std::invalid_argument&) {
-    // name the duplicate site
-    CoordHash h;
-    for (int64_t r = 0; r < n; ++r)
-      if (h.insert(keys[r], static_cast<int32_t>(r)) != r)
-        throw std::invalid_argument("duplicate site " + site_string(s->site(r), dim) + " (rows " +
-                                    std::to_string(h.find(keys[r])) + " and " + std::to_string(r) + ")");
-    throw;
-  }
-  compute_bbox(*s);
+  std::vector<int32_t> order;
+  sort_sites(s->coords.data(), n, dim, order);
+  for (int64_t p = 1; p < n; ++p)
+    if (std::memcmp(s->site(order[p]), s->site(order[p - 1]), sizeof(int32_t) * dim) == 0) {
+      const int32_t a = std::min(order[p], order[p - 1]), b = std::max(order[p], order[p - 1]);
+      throw std::invalid_argument("duplicate site " + site_string(s->site(a), dim) + " (rows " + std::to_string(a) +
+                                  " and " + std::to_string(b) + ")");
+    }
+  finish_set(*s, std::move(order));
   sets_.push_back(std::move(s));
   return static_cast<int>(sets_.size()) - 1;
 }
@@ -523,16 +720,17 @@ void CoordinateManager::clear() {
   sets_.clear();
 }
 
-int CoordinateManager::strided_set(int in_id, const Kernel& kernel_in, const Vec4i& factor_in) {
+int CoordinateManager::strided_set(int in_id, const Kernel& kernel, const Vec4i& factor_in) {
   const CoordinateSet& src = set(in_id);
   const int dim = src.dim;
-  if (kernel_in.dim != dim) throw std::invalid_argument("kernel and tensor dimensions differ");
+  if (kernel.dim != dim) throw std::invalid_argument("kernel and tensor dimensions differ");
   Vec4i factor{1, 1, 1, 1};
   for (int d = 0; d < dim; ++d) {
     if (factor_in[d] < 1) throw std::invalid_argument("stride factors must be >= 1");
+    if (kernel.size[d] > 64) throw std::invalid_argument("kernel size > 64 per dimension");
     factor[d] = factor_in[d];
   }
-  const Kernel& kernel = kernel_in;
+  if (kernel.volume() > 65535) throw std::invalid_argument("kernel volume too large");
   const StridedKey skey{in_id, kernel, factor};
   if (auto it = strided_.find(skey); it != strided_.end()) return it->second;
 
@@ -547,27 +745,15 @@ int CoordinateManager::strided_set(int in_id, const Kernel& kernel_in, const Vec
     out_shape = sh;
   }
 
-  // Valid taps per dimension and residue: with c = m · s, the candidate c − (j − p) · s is a
-  // multiple of s · S iff (m + p − j) ≡ 0 (mod S); its cell is (m + p − j) / S.
+  // Candidates in visiting order (input rows, then taps): with c = m · s, the candidate
+  // c − (j − p) · s is a multiple of s · S iff (m + p − j) ≡ 0 (mod S); its cell is (m + p − j) / S.
   const int64_t n_in = src.size();
-  const int K = kernel.volume();
-  auto out = std::make_unique<CoordinateSet>();
-  out->dim = dim;
-  out->stride = out_stride;
-  out->shape = out_shape;
-  CoordHash& hash = out->hash;
-  int max_per_row = 1;
-  for (int d = 0; d < dim; ++d) max_per_row *= (kernel.size[d] + factor[d] - 1) / factor[d];
-  hash.reserve(std::min<int64_t>(n_in * max_per_row, std::max<int64_t>(n_in, 1) * 4));
-
-  // candidates in visiting order: (input row, tap, output row)
-  std::vector<int32_t> cand_in, cand_out;
+  std::vector<int32_t> cand_in, cand_coords;
   std::vector<uint16_t> cand_tap;
-  if (K > 65535) throw std::invalid_argument("kernel volume too large");
   cand_in.reserve(static_cast<size_t>(n_in));
-  cand_out.reserve(static_cast<size_t>(n_in));
   cand_tap.reserve(static_cast<size_t>(n_in));
-  int32_t n_out = 0;
+  cand_coords.reserve(static_cast<size_t>(n_in) * dim);
+  const int sx = kernel.size[0], sy = dim > 1 ? kernel.size[1] : 1, sz = dim > 2 ? kernel.size[2] : 1;
   for (int64_t r = 0; r < n_in; ++r) {
     const int32_t* c = src.site(r);
     int js[kMaxSparseDim][64];
@@ -580,7 +766,7 @@ int CoordinateManager::strided_set(int in_id, const Kernel& kernel_in, const Vec
         continue;
       }
       const int64_t m = c[d] / src.stride[d];
-      for (int j = 0; j < kernel.size[d] && nj[d] < 64; ++j) {
+      for (int j = 0; j < kernel.size[d]; ++j) {
         const int64_t num = m + kernel.pad[d] - j;
         if (floor_mod(num, factor[d]) != 0) continue;
         if (out_shape) {
@@ -589,59 +775,58 @@ int CoordinateManager::strided_set(int in_id, const Kernel& kernel_in, const Vec
         }
         js[d][nj[d]++] = j;
       }
-      if (kernel.size[d] > 64) throw std::invalid_argument("kernel size > 64 per dimension");
       if (!nj[d]) any = false;
     }
     if (!any) continue;
-    const int sx = kernel.size[0], sy = dim > 1 ? kernel.size[1] : 1, sz = dim > 2 ? kernel.size[2] : 1;
     for (int a = 0; a < nj[3]; ++a)
       for (int b = 0; b < nj[2]; ++b)
         for (int e = 0; e < nj[1]; ++e)
           for (int f = 0; f < nj[0]; ++f) {
             const int j[kMaxSparseDim] = {js[0][f], js[1][e], js[2][b], js[3][a]};
             const int k = j[0] + sx * (j[1] + sy * (j[2] + sz * j[3]));
-            int32_t o[kMaxSparseDim];
             for (int d = 0; d < dim; ++d) {
               const int64_t v = int64_t(c[d]) - int64_t(j[d] - kernel.pad[d]) * src.stride[d];
               if (v < -kCoordLimit || v > kCoordLimit)
                 throw std::out_of_range("strided site of " + site_string(c, dim) +
                                         " outside the packable range: cannot pack it");
-              o[d] = static_cast<int32_t>(v);
-            }
-            const int32_t row = hash.insert(pack_unchecked(o, dim), n_out);
-            if (row == n_out) {
-              out->coords.insert(out->coords.end(), o, o + dim);
-              ++n_out;
+              cand_coords.push_back(static_cast<int32_t>(v));
             }
             cand_in.push_back(static_cast<int32_t>(r));
-            cand_out.push_back(row);
             cand_tap.push_back(static_cast<uint16_t>(k));
           }
   }
-  compute_bbox(*out);
+  const int64_t P = static_cast<int64_t>(cand_in.size());
+  if (P > std::numeric_limits<int32_t>::max()) throw std::length_error("too many strided candidates");
+  const Unique u = unique_first(cand_coords.data(), P, dim);
 
-  // The forward map: tap k's pairs (in = r, out = row) sorted by output row. Counting sort of the
-  // candidates by output row, then (stably) by tap.
+  auto out = std::make_unique<CoordinateSet>();
+  out->dim = dim;
+  out->stride = out_stride;
+  out->shape = out_shape;
+  const int64_t n_out = u.n_sites();
+  out->coords.resize(static_cast<size_t>(n_out) * dim);
+  for (int64_t s = 0; s < n_out; ++s)
+    std::memcpy(out->coords.data() + s * dim, cand_coords.data() + int64_t(u.first_of_site[s]) * dim,
+                sizeof(int32_t) * dim);
+  finish_set(*out, u.site_of_run);  // the runs are the sorted positions
+
+  // The forward map: candidates in sorted order are in ascending output position; a stable
+  // counting sort by tap keeps that order inside every tap.
+  const int K = kernel.volume();
   auto fwd = std::make_unique<KernelMap>();
   fwd->volume = K;
   fwd->n_in = n_in;
   fwd->n_out = n_out;
-  const int64_t P = static_cast<int64_t>(cand_in.size());
-  {
-    std::vector<int64_t> by_row(static_cast<size_t>(n_out) + 1, 0);
-    for (int64_t p = 0; p < P; ++p) ++by_row[cand_out[p] + 1];
-    for (int64_t r = 0; r < n_out; ++r) by_row[r + 1] += by_row[r];
-    std::vector<int64_t> order(static_cast<size_t>(P));
-    for (int64_t p = 0; p < P; ++p) order[by_row[cand_out[p]]++] = p;
-    fwd->tap_begin.assign(K + 1, 0);
-    for (int64_t p = 0; p < P; ++p) ++fwd->tap_begin[cand_tap[p] + 1];
-    for (int k = 0; k < K; ++k) fwd->tap_begin[k + 1] += fwd->tap_begin[k];
-    std::vector<int64_t> pos(fwd->tap_begin.begin(), fwd->tap_begin.end() - 1);
-    fwd->pairs.resize(static_cast<size_t>(P));
-    for (int64_t q = 0; q < P; ++q) {
-      const int64_t p = order[q];
-      fwd->pairs[pos[cand_tap[p]]++] = KernelPair{cand_in[p], cand_out[p]};
-    }
+  fwd->in_order = src.order;
+  fwd->out_order = out->order;
+  fwd->tap_begin.assign(K + 1, 0);
+  for (int64_t p = 0; p < P; ++p) ++fwd->tap_begin[cand_tap[p] + 1];
+  for (int k = 0; k < K; ++k) fwd->tap_begin[k + 1] += fwd->tap_begin[k];
+  std::vector<int64_t> pos(fwd->tap_begin.begin(), fwd->tap_begin.end() - 1);
+  fwd->pairs.resize(static_cast<size_t>(P));
+  for (int64_t i = 0; i < P; ++i) {
+    const int32_t c = u.sorted[i];
+    fwd->pairs[pos[cand_tap[c]]++] = KernelPair{src.rank[cand_in[c]], u.run_of_item[c]};
   }
   check_pair_counts(*fwd);
   build_tiles(*fwd, options_.tile_rows, pool_);
@@ -662,11 +847,12 @@ const KernelMap& CoordinateManager::kernel_map(int in_id, int out_id, const Kern
   for (int d = 0; d < src.dim; ++d) dilation[d] = dilation_in[d];
   const MapKey key{0, in_id, out_id, kernel, dilation};
   if (auto it = maps_.find(key); it != maps_.end()) return *it->second;
+  const bool mirror = in_id == out_id && kernel.symmetric() && options_.use_symmetry && kernel.volume() > 1;
   std::unique_ptr<KernelMap> m;
-  if (in_id == out_id && kernel.symmetric() && options_.use_symmetry && kernel.volume() > 1)
-    m = build_symmetric_map(src, kernel, dilation, options_, pool_);
+  if (options_.method == MapBuildOptions::Method::kMerge && offsets_stay_packable(dst, kernel, dilation, +1))
+    m = build_merge(src, dst, kernel, dilation, +1, mirror, options_, pool_);
   else
-    m = build_query_map(src, dst, kernel, dilation, +1, options_, pool_);
+    m = build_hash(src, dst, kernel, dilation, +1, mirror, options_, pool_);
   return *(maps_[key] = std::move(m));
 }
 
@@ -694,21 +880,16 @@ Voxelization voxelize(const int32_t* coords, int64_t n_points, int dim) {
   check_dim(dim);
   if (n_points > std::numeric_limits<int32_t>::max())
     throw std::invalid_argument("voxelize: at most 2^31 - 1 points");
+  for (int64_t p = 0; p < n_points; ++p) pack(coords + p * dim, dim);  // throws std::out_of_range
+  const Unique u = unique_first(coords, n_points, dim);
   Voxelization v;
   v.dim = dim;
+  const int64_t n = u.n_sites();
+  v.sites.resize(static_cast<size_t>(n) * dim);
+  for (int64_t s = 0; s < n; ++s)
+    std::memcpy(v.sites.data() + s * dim, coords + int64_t(u.first_of_site[s]) * dim, sizeof(int32_t) * dim);
   v.point_to_site.resize(static_cast<size_t>(n_points));
-  CoordHash hash;
-  hash.reserve(std::min<int64_t>(n_points, 1 << 16));
-  int32_t n_sites = 0;
-  for (int64_t p = 0; p < n_points; ++p) {
-    const int32_t* c = coords + p * dim;
-    const int32_t row = hash.insert(pack(c, dim), n_sites);
-    if (row == n_sites) {
-      v.sites.insert(v.sites.end(), c, c + dim);
-      ++n_sites;
-    }
-    v.point_to_site[p] = row;
-  }
+  for (int64_t p = 0; p < n_points; ++p) v.point_to_site[p] = u.site_of_run[u.run_of_item[p]];
   return v;
 }
 

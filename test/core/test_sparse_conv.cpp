@@ -418,18 +418,23 @@ TEST(SparseRandom, SubmanifoldMatchesNaiveLoop) {
     const std::string what = "subm dim " + std::to_string(c.dim) + " K " + std::to_string(k.volume()) + " stride " +
                              std::to_string(c.stride[0]) + " " + std::to_string(c.ci) + "->" + std::to_string(c.co);
     check_all_algorithms(map, x, w, ref, what);
-    // the map built without the symmetry shortcut is the same map
-    CoordinateManager m2;
-    MapBuildOptions o;
-    o.use_symmetry = false;
-    o.prefetch = false;
-    m2.set_options(o);
-    const int id2 = m2.add(c.dim, coords, c.stride, shape);
-    const KernelMap& map2 = m2.submanifold_map(id2, k);
-    ASSERT_EQ(map.tap_begin, map2.tap_begin) << what;
-    ASSERT_EQ(map.pairs.size(), map2.pairs.size());
-    EXPECT_EQ(0, std::memcmp(map.pairs.data(), map2.pairs.data(), map.pairs.size() * sizeof(KernelPair))) << what;
-    EXPECT_EQ(map.tile_begin, map2.tile_begin) << what;
+    // every build method gives the same map (merge / hash, with or without the symmetry)
+    for (auto method : {MapBuildOptions::Method::kMerge, MapBuildOptions::Method::kHash})
+      for (bool sym : {true, false}) {
+        CoordinateManager m2;
+        MapBuildOptions o;
+        o.method = method;
+        o.use_symmetry = sym;
+        o.prefetch = sym;
+        o.chunk_rows = 100;
+        m2.set_options(o);
+        const int id2 = m2.add(c.dim, coords, c.stride, shape);
+        const KernelMap& map2 = m2.submanifold_map(id2, k);
+        ASSERT_EQ(map.tap_begin, map2.tap_begin) << what;
+        ASSERT_EQ(map.pairs.size(), map2.pairs.size());
+        EXPECT_EQ(0, std::memcmp(map.pairs.data(), map2.pairs.data(), map.pairs.size() * sizeof(KernelPair))) << what;
+        EXPECT_EQ(map.tile_begin, map2.tile_begin) << what;
+      }
   }
 }
 
@@ -484,14 +489,20 @@ TEST(SparseRandom, StridedAndTransposedMatchNaiveLoop) {
     const NaiveResult ref = naive_conv(coords, x.feats, c.dim, taps, c.stride, sites, w, +1);
     expect_close(y.feats, ref, false, what);
     check_all_algorithms(m.kernel_map(x.set_id, y.set_id, k, c.stride), x.feats, w, ref, what);
-    // the same map built by queries (no shortcut through the site generation)
-    CoordinateManager m2;
-    const int in2 = m2.add(c.dim, coords, c.stride, c.shape);
-    const int out2 = m2.add(c.dim, sites, out_stride, out_shape);
-    const KernelMap& q = m2.kernel_map(in2, out2, k, c.stride);
-    const KernelMap& s = m.kernel_map(x.set_id, y.set_id, k, c.stride);
-    EXPECT_EQ(q.tap_begin, s.tap_begin) << what;
-    EXPECT_EQ(0, std::memcmp(q.pairs.data(), s.pairs.data(), q.pairs.size() * sizeof(KernelPair))) << what;
+    // the same map built by merging and by hash queries (not through the site generation)
+    for (auto method : {MapBuildOptions::Method::kMerge, MapBuildOptions::Method::kHash}) {
+      CoordinateManager m2;
+      MapBuildOptions o;
+      o.method = method;
+      m2.set_options(o);
+      const int in2 = m2.add(c.dim, coords, c.stride, c.shape);
+      const int out2 = m2.add(c.dim, sites, out_stride, out_shape);
+      const KernelMap& q = m2.kernel_map(in2, out2, k, c.stride);
+      const KernelMap& s = m.kernel_map(x.set_id, y.set_id, k, c.stride);
+      EXPECT_EQ(q.tap_begin, s.tap_begin) << what;
+      EXPECT_EQ(0, std::memcmp(q.pairs.data(), s.pairs.data(), q.pairs.size() * sizeof(KernelPair))) << what;
+      EXPECT_EQ(q.tile_begin, s.tile_begin) << what;
+    }
 
     // transposed back onto the input sites
     const ConvWeight wt = random_weight(k.volume(), c.co, c.ci, ++seed);
