@@ -209,7 +209,7 @@ struct MapBuildOptions {
   Method method = Method::kMerge;
   bool use_symmetry = true;  // submanifold maps: build half the taps, mirror the rest
   bool prefetch = true;      // kHash: software-prefetch the hash slots of the next site
-  int tile_rows = 64;        // output positions per tile (see KernelMap), rounded up to a power of two
+  int tile_rows = 256;       // output positions per tile (see KernelMap), rounded up to a power of two
   int chunk_rows = 4096;     // output positions per build task
 };
 

@@ -28,6 +28,8 @@ namespace insmos {
 namespace simd {
 namespace {
 
+typedef float v4 __attribute__((vector_size(16)));
+typedef float v4u __attribute__((vector_size(16), aligned(4)));
 typedef float v8 __attribute__((vector_size(32)));
 typedef float v8u __attribute__((vector_size(32), aligned(4)));
 typedef float v16 __attribute__((vector_size(64)));
@@ -35,6 +37,11 @@ typedef float v16u __attribute__((vector_size(64), aligned(4)));
 
 template <typename V>
 struct Lanes;
+template <>
+struct Lanes<v4> {
+  static constexpr int value = 4;
+  using unaligned = v4u;
+};
 template <>
 struct Lanes<v8> {
   static constexpr int value = 8;

@@ -178,10 +178,10 @@ INSMOS_INLINE void tile_dispatch(const TileJob& j, int64_t t, float* acc, Kernel
 
 using TileFn = void (*)(const TileJob&, int64_t, float*, KernelPair*);
 
-// Rows per register block (R for NV = 1, 2, 3, 4): generic x86-64 has 16 xmm and a v8 takes two
-// of them; AVX2 has 16 ymm; AVX-512 has 32 registers and uses 16-lane vectors when c_out allows.
+// Rows per register block (R for NV = 1, 2, 3, 4): generic (SSE2 on x86-64: 16 registers of 4
+// lanes), AVX2 (16 × 8 lanes), AVX-512 (32 registers; 16 lanes when c_out allows).
 void tile_generic(const TileJob& j, int64_t t, float* acc, KernelPair* ident) {
-  tile_dispatch<simd::v8, 4, 2, 1, 1>(j, t, acc, ident);
+  tile_dispatch<simd::v4, 8, 4, 3, 2>(j, t, acc, ident);
 }
 #if INSMOS_X86_DISPATCH
 INSMOS_TARGET_AVX2 void tile_avx2(const TileJob& j, int64_t t, float* acc, KernelPair* ident) {
