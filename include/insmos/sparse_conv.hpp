@@ -2,8 +2,10 @@
 //
 // Every convolution is out[o] = act(Σ_k Σ_(i,o) in tap k  in[i] · W[k]  + bias (+ residual)):
 // the sum over taps runs k = 0, 1, … for every output row, then the bias, then the residual,
-// then the ReLU. Threads split the output rows into fixed tiles (each tile sums all its taps in
-// order), so results are bit-identical for any thread count. See docs/KERNELS.md.
+// then the ReLU. The work is cut into fixed tiles of output positions (each tile sums all its
+// taps in order, so every tap's pairs are split between threads by output rows, never the taps
+// themselves); which thread runs a tile does not change its arithmetic, so results are
+// bit-identical for any thread count. See docs/KERNELS.md.
 #pragma once
 
 #include <initializer_list>
@@ -48,11 +50,17 @@ enum class ConvAlgorithm {
 };
 
 /// out = act(Σ_k in[pairs of k] · W[k] + bias (+ residual)); `out` is resized to n_out × c_out.
+/// in, out and residual are in row order; the input is first permuted into the map's position
+/// order (one pass) in a per-thread buffer that is kept for the next call (see
+/// release_kernel_scratch).
 void apply_kernel_map(const KernelMap& map, const FeatureMatrix& in, const ConvWeight& w, const Epilogue& epi,
                       FeatureMatrix& out, ThreadPool* pool, ConvAlgorithm algo = ConvAlgorithm::kAuto);
 FeatureMatrix apply_kernel_map(const KernelMap& map, const FeatureMatrix& in, const ConvWeight& w,
                                const Epilogue& epi = {}, ThreadPool* pool = nullptr,
                                ConvAlgorithm algo = ConvAlgorithm::kAuto);
+
+/// Frees the calling thread's buffer of permuted inputs (it grows to the largest input seen).
+void release_kernel_scratch();
 
 /// Per-row linear map (1×1 convolution, volume 1) with bias: act(in · W + b (+ residual)).
 FeatureMatrix linear(const FeatureMatrix& in, const ConvWeight& w, const Epilogue& epi = {},

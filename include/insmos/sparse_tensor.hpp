@@ -3,8 +3,10 @@
 //
 // A forward pass owns one CoordinateManager. Every coordinate set (the sites of a tensor) is
 // added to it once and gets an integer id; strided convolutions create their output sets through
-// it, and every kernel map (the pairs of input/output rows per tap) is built once per
+// it, and every kernel map (the pairs of input/output sites per tap) is built once per
 // (input set, output set, kernel, dilation, direction) and then reused by every layer.
+// Sets are radix-sorted once; maps are built by merging sorted keys (docs/KERNELS.md explains
+// why that beat probing the hash, which remains for lookups and as an alternative builder).
 //
 // Layout and limits:
 //  * coordinates are int32, D = 3 (x, y, z) or 4 (x, y, z, t) per site, row-major, in units of

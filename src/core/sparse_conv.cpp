@@ -1,17 +1,21 @@
 // Sparse convolution kernels (docs/KERNELS.md).
 //
-// Default algorithm (kTiles): output rows are cut into fixed tiles (KernelMap::tile_rows). A task
-// is one tile: an accumulator of tile_rows × c_out floats stays in L1/L2, and for every tap
-// k = 0 … K−1 in order the tile's pairs of that tap (one contiguous range of the CSR list) are
-// processed by a register-blocked micro-kernel: R gathered input rows at a time, a column block
-// of 8·NV outputs, acc[o] += Σ_c in[i][c] · W[k][c][:] as a chain of FMAs over c. Then the
-// epilogue (bias, residual, ReLU) writes each output row once. The tile, not the thread, is the
-// unit of work, so the result does not depend on the thread count.
+// Default algorithm (kTiles): the input is permuted once into the map's position order (sites
+// sorted by (t, z, y, x)), so that the rows a tile gathers are close in memory. Output
+// positions are cut into fixed tiles (KernelMap::tile_rows); a task is one tile: an accumulator
+// of tile_rows × c_out floats stays in cache, and for every tap k = 0 … K−1 in order the tile's
+// pairs of that tap (one contiguous range of the CSR list) go through a register-blocked
+// micro-kernel: R gathered input rows at a time, a column block of L·NV outputs,
+// acc[o] += Σ_c in[i][c] · W[k][c][:] as one FMA chain over c. Then the epilogue (bias,
+// residual, ReLU) writes each output row once, to its row in the original order. The tile, not
+// the thread, is the unit of work, so the result does not depend on the thread count (nor on
+// the tile size or the register blocking: each output element sees the same operations).
 //
-// The micro-kernel is compiled three times (generic x86-64/SSE2 or whatever the build targets,
-// AVX2+FMA, AVX-512VL) and picked at run time, so a build without -march=native still runs the
-// AVX2/AVX-512 code on CPUs that have it. It uses GCC/Clang vector extensions and no Eigen, so
-// no Eigen symbol is ever compiled for a foreign target.
+// The micro-kernel (simd_kernels.hpp) is compiled three times (generic, AVX2+FMA, AVX-512VL) and
+// picked at run time, so a build without -march=native still runs AVX2/AVX-512 code on CPUs
+// that have it. It uses GCC/Clang vector extensions and no Eigen, so no Eigen symbol is ever
+// compiled for a foreign target. The Eigen-based alternatives (kTilesEigen, kTapGemm) are kept
+// for comparison and for c_out that is not a multiple of 8.
 #include "insmos/sparse_conv.hpp"
 
 #include <algorithm>
@@ -381,6 +385,8 @@ std::vector<float>& input_scratch() {
 }
 
 }  // namespace
+
+void release_kernel_scratch() { std::vector<float>().swap(input_scratch()); }
 
 void apply_kernel_map(const KernelMap& map, const FeatureMatrix& in, const ConvWeight& w, const Epilogue& epi,
                       FeatureMatrix& out, ThreadPool* pool, ConvAlgorithm algo) {

@@ -28,6 +28,20 @@ int64_t floor_div(int64_t a, int64_t b) {
 
 int64_t floor_mod(int64_t a, int64_t b) { return a - floor_div(a, b) * b; }
 
+/// Floor division by a positive constant; shifts when it is a power of two (strides and stride
+/// factors always are in the model), so the per-site loops need no integer division.
+struct Divider {
+  int64_t d = 1;
+  int shift = 0;  // -1: not a power of two
+  explicit Divider(int64_t divisor) : d(divisor) {
+    shift = -1;
+    for (int b = 0; b < 62; ++b)
+      if (divisor == (int64_t(1) << b)) shift = b;
+  }
+  int64_t div(int64_t a) const { return shift >= 0 ? (a >> shift) : floor_div(a, d); }  // floor
+  int64_t mod(int64_t a) const { return shift >= 0 ? (a & (d - 1)) : floor_mod(a, d); }  // in [0, d)
+};
+
 void check_dim(int dim) {
   if (dim < 1 || dim > kMaxSparseDim)
     throw std::invalid_argument("sparse tensors have 1 to 4 dimensions, got " + std::to_string(dim));
@@ -485,7 +499,8 @@ std::unique_ptr<KernelMap> build_merge(const CoordinateSet& src, const Coordinat
   const int64_t n_tiles = m->num_tiles();
   const int64_t chunk = std::max<int64_t>(1, (std::max(1, opt.chunk_rows) + TR - 1) / TR) * TR;
 
-  // the merge of output positions [p0, p1) (p0 a multiple of TR): emit(tap, q, p) per pair
+  // The merge of output positions [p0, p1) (p0 a multiple of TR): emit(tap, q, p) per pair.
+  // (Testing a fixed window of candidates without branches was measured slower.)
   auto merge = [&](int64_t p0, int64_t p1, auto&& emit) {
     if (nA == 0) return;
     for (const Group& g : groups) {
@@ -497,7 +512,7 @@ std::unique_ptr<KernelMap> build_merge(const CoordinateSet& src, const Coordinat
         for (int64_t q2 = q; q2 < nA && A[q2] <= hi; ++q2) {
           const int64_t dx = static_cast<int64_t>(A[q2] - base);
           int jx;
-          if (dil_shift >= 0) {  // power-of-two dilation: no division
+          if (dil_shift >= 0) {
             if (dx & (dilx - 1)) continue;
             jx = static_cast<int>(dx >> dil_shift) + kernel.pad[0];
           } else {
@@ -539,11 +554,11 @@ std::unique_ptr<KernelMap> build_merge(const CoordinateSet& src, const Coordinat
   KernelPair* pairs = m->pairs.data();
 
   // pass 2: the pairs, in place
-  parallel_ranges(pool, nB, chunk, [&](int64_t p0, int64_t, int) {
-    std::vector<int64_t> cursor(tb.begin() + (p0 / TR) * K, tb.begin() + (p0 / TR) * K + K);
-    const int64_t p1 = std::min(nB, p0 + chunk);
+  parallel_ranges(pool, nB, chunk, [&](int64_t p0, int64_t p1, int) {
+    std::vector<KernelPair*> cursor(K);
+    for (int k = 0; k < K; ++k) cursor[k] = pairs + tb[(p0 >> tr_shift) * K + k];
     merge(p0, p1, [&](int k, int64_t q, int64_t p) {
-      pairs[cursor[k]++] = KernelPair{static_cast<int32_t>(q), static_cast<int32_t>(p)};
+      *cursor[k]++ = KernelPair{static_cast<int32_t>(q), static_cast<int32_t>(p)};
     });
   });
 
@@ -678,15 +693,17 @@ int CoordinateManager::add(int dim, std::vector<int32_t> coords, const Vec4i& st
   if (n > std::numeric_limits<int32_t>::max())
     throw std::invalid_argument("a coordinate set holds at most 2^31 - 1 sites");
   const CoordinateSet& cs = *s;
+  std::vector<Divider> by_stride;
+  for (int d = 0; d < dim; ++d) by_stride.emplace_back(cs.stride[d]);
   parallel_ranges(pool_, n, 65536, [&](int64_t b, int64_t e, int) {
     for (int64_t r = b; r < e; ++r) {
       const int32_t* c = cs.site(r);
       for (int d = 0; d < dim; ++d) {
-        if (cs.stride[d] != 1 && c[d] % cs.stride[d] != 0)
+        if (by_stride[d].mod(c[d]) != 0)
           throw std::invalid_argument("site " + site_string(c, dim) + " (row " + std::to_string(r) +
                                       ") is not a multiple of the tensor stride");
         if (cs.shape) {
-          const int64_t cell = c[d] / cs.stride[d];
+          const int64_t cell = by_stride[d].div(c[d]);
           if (c[d] < 0 || cell >= (*cs.shape)[d])
             throw std::invalid_argument("site " + site_string(c, dim) + " (row " + std::to_string(r) +
                                         ") lies outside the bounded shape");
@@ -754,6 +771,11 @@ int CoordinateManager::strided_set(int in_id, const Kernel& kernel, const Vec4i&
   cand_tap.reserve(static_cast<size_t>(n_in));
   cand_coords.reserve(static_cast<size_t>(n_in) * dim);
   const int sx = kernel.size[0], sy = dim > 1 ? kernel.size[1] : 1, sz = dim > 2 ? kernel.size[2] : 1;
+  std::vector<Divider> by_stride, by_factor;
+  for (int d = 0; d < dim; ++d) {
+    by_stride.emplace_back(src.stride[d]);
+    by_factor.emplace_back(factor[d]);
+  }
   for (int64_t r = 0; r < n_in; ++r) {
     const int32_t* c = src.site(r);
     int js[kMaxSparseDim][64];
@@ -765,12 +787,12 @@ int CoordinateManager::strided_set(int in_id, const Kernel& kernel, const Vec4i&
         js[d][nj[d]++] = 0;
         continue;
       }
-      const int64_t m = c[d] / src.stride[d];
+      const int64_t m = by_stride[d].div(c[d]);  // exact: c is a multiple of the stride
       for (int j = 0; j < kernel.size[d]; ++j) {
         const int64_t num = m + kernel.pad[d] - j;
-        if (floor_mod(num, factor[d]) != 0) continue;
+        if (by_factor[d].mod(num) != 0) continue;
         if (out_shape) {
-          const int64_t cell = floor_div(num, factor[d]);
+          const int64_t cell = by_factor[d].div(num);
           if (cell < 0 || cell >= (*out_shape)[d]) continue;
         }
         js[d][nj[d]++] = j;

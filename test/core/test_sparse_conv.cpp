@@ -597,6 +597,38 @@ TEST(SparseDeterminism, BitIdenticalForAnyThreadCount) {
   }
 }
 
+TEST(SparseDeterminism, BitIdenticalForAnyTileSizeAndFmaIsa) {
+  // each output element sees the same operations whatever the tiling and register blocking;
+  // AVX2 and AVX-512 both use one FMA chain (the generic path uses mul + add and may differ)
+  IsaGuard guard;
+  const auto coords = random_sites(4, 4000, 9, {1, 1, 1, 1}, std::nullopt, 61);
+  const int64_t n = coords.size() / 4;
+  const FeatureMatrix x = random_feats(n, 16, 62);
+  const ConvWeight w32 = random_weight(81, 16, 32, 63), w8 = random_weight(81, 16, 8, 64);
+  std::vector<KernelIsa> fma;
+  for (KernelIsa isa : available_isas())
+    if (isa != KernelIsa::kGeneric) fma.push_back(isa);
+  if (fma.empty()) fma.push_back(KernelIsa::kGeneric);
+  FeatureMatrix ref32, ref8;
+  for (int tile : {16, 256, 2048})
+    for (KernelIsa isa : fma) {
+      CoordinateManager m;
+      MapBuildOptions o;
+      o.tile_rows = tile;
+      m.set_options(o);
+      const int id = m.add(4, coords, {1, 1, 1, 1});
+      const KernelMap& map = m.submanifold_map(id, Kernel::cube(4, 3));
+      set_kernel_isa(isa);
+      const FeatureMatrix y32 = apply_kernel_map(map, x, w32), y8 = apply_kernel_map(map, x, w8);
+      if (ref32.size() == 0) {
+        ref32 = y32;
+        ref8 = y8;
+      }
+      EXPECT_TRUE(bit_equal(y32, ref32)) << "tile " << tile << " isa " << kernel_isa_name(isa);
+      EXPECT_TRUE(bit_equal(y8, ref8)) << "tile " << tile << " isa " << kernel_isa_name(isa);
+    }
+}
+
 TEST(SparseCache, KernelMapsAreCachedPerSetAndKernel) {
   CoordinateManager m;
   const auto coords = random_sites(4, 300, 3, {1, 1, 1, 1}, std::nullopt, 41);
