@@ -157,6 +157,10 @@ struct CoordinateSet {
   std::vector<uint64_t> sorted_keys;  // packed keys in ascending order (position order)
   std::shared_ptr<const std::vector<int32_t>> order;  // position -> row
   std::vector<int32_t> rank;                          // row -> position
+  // x-runs in position order: run r holds the sites whose keys share row_keys[r] = key >> 16
+  // (same y, z, t), at positions [row_begin[r], row_begin[r + 1]).
+  std::vector<uint64_t> row_keys;
+  std::vector<int32_t> row_begin;
 
   int64_t size() const { return dim ? static_cast<int64_t>(coords.size()) / dim : 0; }
   const int32_t* site(int64_t row) const { return coords.data() + row * dim; }

@@ -307,6 +307,16 @@ void finish_set(CoordinateSet& s, std::vector<int32_t> order) {
     s.sorted_keys[p] = pack_unchecked(s.site(order[p]), s.dim);
   }
   s.order = std::make_shared<const std::vector<int32_t>>(std::move(order));
+  s.row_keys.clear();
+  s.row_begin.clear();
+  for (int64_t p = 0; p < n; ++p) {
+    const uint64_t rk = s.sorted_keys[p] >> kCoordBits;
+    if (p == 0 || rk != s.row_keys.back()) {
+      s.row_keys.push_back(rk);
+      s.row_begin.push_back(static_cast<int32_t>(p));
+    }
+  }
+  s.row_begin.push_back(static_cast<int32_t>(n));
   compute_bbox(s);
 }
 
@@ -500,27 +510,46 @@ std::unique_ptr<KernelMap> build_merge(const CoordinateSet& src, const Coordinat
   const int64_t chunk = std::max<int64_t>(1, (std::max(1, opt.chunk_rows) + TR - 1) / TR) * TR;
 
   // The merge of output positions [p0, p1) (p0 a multiple of TR): emit(tap, q, p) per pair.
+  // Output x-runs are first matched with the input x-run of the shifted (y, z, t) by a merge over
+  // the run keys (most (site, group) combinations have no neighbour: those runs are skipped
+  // whole); inside a matched pair of runs a forward-only pointer finds each output's x window.
   // (Testing a fixed window of candidates without branches was measured slower.)
+  const uint64_t* RA = src.row_keys.data();
+  const uint64_t* RB = dst.row_keys.data();
+  const int32_t* BA = src.row_begin.data();
+  const int32_t* BB = dst.row_begin.data();
+  const int64_t nRA = static_cast<int64_t>(src.row_keys.size());
   auto merge = [&](int64_t p0, int64_t p1, auto&& emit) {
     if (nA == 0) return;
+    const int64_t r0 = std::upper_bound(BB, BB + dst.row_keys.size() + 1, static_cast<int32_t>(p0)) - BB - 1;
     for (const Group& g : groups) {
-      int64_t q = std::lower_bound(A, A + nA, B[p0] + g.delta + static_cast<uint64_t>(g.dx_lo)) - A;
-      for (int64_t p = p0; p < p1; ++p) {
-        const uint64_t base = B[p] + g.delta;
-        const uint64_t lo = base + static_cast<uint64_t>(g.dx_lo), hi = base + static_cast<uint64_t>(g.dx_hi);
-        while (q < nA && A[q] < lo) ++q;
-        for (int64_t q2 = q; q2 < nA && A[q2] <= hi; ++q2) {
-          const int64_t dx = static_cast<int64_t>(A[q2] - base);
-          int jx;
-          if (dil_shift >= 0) {
-            if (dx & (dilx - 1)) continue;
-            jx = static_cast<int>(dx >> dil_shift) + kernel.pad[0];
-          } else {
-            if (dx % dilx) continue;
-            jx = static_cast<int>(dx / dilx) + kernel.pad[0];
+      const uint64_t dprefix = static_cast<uint64_t>(static_cast<int64_t>(g.delta) >> kCoordBits);
+      int64_t ra = std::lower_bound(RA, RA + nRA, RB[r0] + dprefix) - RA;
+      for (int64_t r = r0; BB[r] < p1; ++r) {
+        const uint64_t target = RB[r] + dprefix;
+        while (ra < nRA && RA[ra] < target) ++ra;
+        if (ra == nRA) break;
+        if (RA[ra] != target) continue;
+        const int64_t q_end = BA[ra + 1];
+        int64_t q = BA[ra];
+        const int64_t pe = std::min<int64_t>(BB[r + 1], p1);
+        for (int64_t p = std::max<int64_t>(BB[r], p0); p < pe; ++p) {
+          const uint64_t base = B[p] + g.delta;
+          const uint64_t lo = base + static_cast<uint64_t>(g.dx_lo), hi = base + static_cast<uint64_t>(g.dx_hi);
+          while (q < q_end && A[q] < lo) ++q;
+          for (int64_t q2 = q; q2 < q_end && A[q2] <= hi; ++q2) {
+            const int64_t dx = static_cast<int64_t>(A[q2] - base);
+            int jx;
+            if (dil_shift >= 0) {
+              if (dx & (dilx - 1)) continue;
+              jx = static_cast<int>(dx >> dil_shift) + kernel.pad[0];
+            } else {
+              if (dx % dilx) continue;
+              jx = static_cast<int>(dx / dilx) + kernel.pad[0];
+            }
+            if (jx < 0 || jx >= g.n) continue;
+            emit(g.k0 + jx, q2, p);
           }
-          if (jx < 0 || jx >= g.n) continue;
-          emit(g.k0 + jx, q2, p);
         }
       }
     }

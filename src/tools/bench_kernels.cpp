@@ -199,6 +199,21 @@ std::vector<int> parse_list(const char* s) {
   return v;
 }
 
+/// Best time of `reps` runs of step(m) on a fresh manager prepared by setup(m) (not timed).
+double time_step(ThreadPool* pool, const MapBuildOptions& o, const std::function<void(CoordinateManager&)>& setup,
+                 const std::function<void(CoordinateManager&)>& step) {
+  double best = 1e300;
+  for (int r = 0; r < g_reps; ++r) {
+    CoordinateManager m(pool);
+    m.set_options(o);
+    setup(m);
+    const double t0 = now_ms();
+    step(m);
+    best = std::min(best, now_ms() - t0);
+  }
+  return best;
+}
+
 const char* algo_name(ConvAlgorithm a) {
   switch (a) {
     case ConvAlgorithm::kTiles: return "tiles";
@@ -243,13 +258,17 @@ void bench_sparse(const Options& opt) {
       std::printf("%-44s %10lld %10lld %8.1f %9.2f\n", name.c_str(), (long long)sites, (long long)pairs, ms,
                   sites ? double(pairs) / sites : 0.0);
     };
-    // hash build
+    // set construction (validation + radix sort) and the hash (built on first use)
     {
       const double ms = time_ms([&] {
-        CoordinateManager m(&pool);
-        m.add(4, vox4.sites, s1);
+        CoordinateManager m0(&pool);
+        m0.add(4, vox4.sites, s1);
       });
-      row("4D hash build (stride 1, add())", vox4.num_sites(), 0, ms);
+      row("4D set add (validate, radix sort), stride 1", vox4.num_sites(), 0, ms);
+      CoordinateManager m0(&pool);
+      const int id0 = m0.add(4, vox4.sites, s1);
+      const double hms = time_ms([&] { m0.set(id0).hash(); }, 1);
+      row("4D hash build (first find()), stride 1", vox4.num_sites(), 0, hms);
     }
     // strided levels (site generation + forward map), then the maps of every level
     std::vector<int> levels;
@@ -259,71 +278,68 @@ void bench_sparse(const Options& opt) {
     m.set_options(mopt);
     levels.push_back(m.add(4, vox4.sites, s1));
     for (int l = 1; l <= 3; ++l) {
-      int id = -1;
-      const double ms = time_ms(
-          [&] {
-            CoordinateManager tmp(&pool);
-            const int base = tmp.add(4, m.set(levels.back()).coords, m.set(levels.back()).stride);
-            tmp.strided_set(base, k2, {2, 2, 2, 1});
-          },
-          std::max(1, g_reps - 1));
-      id = m.strided_set(levels.back(), k2, {2, 2, 2, 1});
+      const CoordinateSet& prev = m.set(levels.back());
+      const double ms = time_step(
+          &pool, mopt, [&](CoordinateManager& t) { t.add(4, prev.coords, prev.stride); },
+          [&](CoordinateManager& t) { t.strided_set(0, k2, {2, 2, 2, 1}); });
+      const int id = m.strided_set(levels.back(), k2, {2, 2, 2, 1});
       row("4D strided k2 s2 -> stride " + std::to_string(1 << l) + " (sites+map)", m.set(id).size(),
-          m.kernel_map(levels.back(), id, k2, m.set(levels.back()).stride).num_pairs(), ms);
+          m.kernel_map(levels.back(), id, k2, prev.stride).num_pairs(), ms);
       levels.push_back(id);
     }
+    struct Variant {
+      const char* name;
+      MapBuildOptions::Method method;
+      bool sym, prefetch;
+    };
+    const std::vector<Variant> variants{{"", MapBuildOptions::Method::kMerge, true, true},
+                                        {" (merge, no symmetry)", MapBuildOptions::Method::kMerge, false, true},
+                                        {" (hash, prefetch)", MapBuildOptions::Method::kHash, true, true},
+                                        {" (hash, no prefetch)", MapBuildOptions::Method::kHash, true, false},
+                                        {" (hash, no symmetry)", MapBuildOptions::Method::kHash, false, true}};
     for (int l = 0; l <= 3; ++l) {
       const int id = levels[l];
-      for (bool sym : {true, false}) {
-        if (!sym && (!opt.alternatives || l > 0)) continue;
-        for (bool pf : {true, false}) {
-          if (!pf && (!opt.alternatives || l > 0 || !sym)) continue;
-          MapBuildOptions o;
-          o.use_symmetry = sym;
-          o.prefetch = pf;
-          int64_t pairs = 0;
-          const double ms = time_ms([&] {
-            CoordinateManager tmp(&pool);
-            tmp.set_options(o);
-            const int t = tmp.add(4, m.set(id).coords, m.set(id).stride);
-            pairs = tmp.submanifold_map(t, k3_4).num_pairs();
-          }) - time_ms([&] {
-            CoordinateManager tmp(&pool);
-            tmp.add(4, m.set(id).coords, m.set(id).stride);
-          });
-          row("4D subm k3 map, stride " + std::to_string(1 << l) + (sym ? "" : " (no symmetry)") +
-                  (pf ? "" : " (no prefetch)"),
-              m.set(id).size(), pairs, ms);
+      for (const Variant& v : variants) {
+        if (v.name[0] && (!opt.alternatives || l > 0)) continue;
+        MapBuildOptions o = mopt;
+        o.method = v.method;
+        o.use_symmetry = v.sym;
+        o.prefetch = v.prefetch;
+        int64_t pairs = 0;
+        // the set (and for the hash variants its hash) is built outside the timed part
+        double best = 1e300;
+        for (int r = 0; r < g_reps; ++r) {
+          CoordinateManager tmp(&pool);
+          tmp.set_options(o);
+          const int t = tmp.add(4, m.set(id).coords, m.set(id).stride);
+          if (v.method == MapBuildOptions::Method::kHash) tmp.set(t).hash();
+          const double t0 = now_ms();
+          pairs = tmp.submanifold_map(t, k3_4).num_pairs();
+          best = std::min(best, now_ms() - t0);
         }
+        row("4D subm k3 map, stride " + std::to_string(1 << l) + v.name, m.set(id).size(), pairs, best);
       }
     }
     {
       int64_t pairs = 0;
-      const double t = time_ms([&] {
-        CoordinateManager tmp(&pool);
-        const int id = tmp.add(4, vox4.sites, s1);
-        pairs = tmp.submanifold_map(id, k5).num_pairs();
-      }) - time_ms([&] {
-        CoordinateManager tmp(&pool);
-        tmp.add(4, vox4.sites, s1);
-      });
-      row("4D subm k(5,5,5,1) map, stride 1", vox4.num_sites(), pairs, t);
+      const double ms = time_step(
+          &pool, mopt, [&](CoordinateManager& t) { t.add(4, vox4.sites, s1); },
+          [&](CoordinateManager& t) { pairs = t.submanifold_map(0, k5).num_pairs(); });
+      row("4D subm k(5,5,5,1) map, stride 1", vox4.num_sites(), pairs, ms);
     }
     for (int l = 0; l < 3; ++l) {
       int64_t pairs = 0;
-      const double ms = time_ms([&] {
-        CoordinateManager tmp(&pool);
-        const int fine = tmp.add(4, m.set(levels[l]).coords, m.set(levels[l]).stride);
-        const int coarse = tmp.strided_set(fine, k2, {2, 2, 2, 1});
-        pairs = tmp.transposed_map(coarse, fine, k2).num_pairs();
-      }) - time_ms([&] {
-        CoordinateManager tmp(&pool);
-        const int fine = tmp.add(4, m.set(levels[l]).coords, m.set(levels[l]).stride);
-        tmp.strided_set(fine, k2, {2, 2, 2, 1});
-      });
+      const CoordinateSet& fine = m.set(levels[l]);
+      const double ms = time_step(
+          &pool, mopt,
+          [&](CoordinateManager& t) {
+            t.add(4, fine.coords, fine.stride);
+            t.strided_set(0, k2, {2, 2, 2, 1});
+          },
+          [&](CoordinateManager& t) { pairs = t.transposed_map(1, 0, k2).num_pairs(); });
       row("4D transposed k2 map, stride " + std::to_string(2 << l) + " -> " + std::to_string(1 << l) +
               " (derived)",
-          m.set(levels[l]).size(), pairs, ms);
+          fine.size(), pairs, ms);
     }
     // 3D detector chain
     CoordinateManager m3(&pool);
@@ -335,21 +351,17 @@ void bench_sparse(const Options& opt) {
         tmp.add(3, vox3.sites, s1, Vec4i{1200, 1000, 40, 1});
       });
       lv3.push_back(m3.add(3, vox3.sites, s1, Vec4i{1200, 1000, 40, 1}));
-      row("3D hash build (stride 1, bounded)", vox3.num_sites(), 0, ms);
+      row("3D set add (stride 1, bounded)", vox3.num_sites(), 0, ms);
     }
     for (int l = 1; l <= 3; ++l) {
       const int prev = lv3.back();
-      const double ms = time_ms([&] {
-        CoordinateManager tmp(&pool);
-        const int b = tmp.add(3, m3.set(prev).coords, m3.set(prev).stride, m3.set(prev).shape);
-        tmp.strided_set(b, k3_3, {2, 2, 2, 1});
-      }) - time_ms([&] {
-        CoordinateManager tmp(&pool);
-        tmp.add(3, m3.set(prev).coords, m3.set(prev).stride, m3.set(prev).shape);
-      });
+      const CoordinateSet& ps = m3.set(prev);
+      const double ms = time_step(
+          &pool, mopt, [&](CoordinateManager& t) { t.add(3, ps.coords, ps.stride, ps.shape); },
+          [&](CoordinateManager& t) { t.strided_set(0, k3_3, {2, 2, 2, 1}); });
       const int id = m3.strided_set(prev, k3_3, {2, 2, 2, 1});
       row("3D strided k3 s2 p1 -> stride " + std::to_string(1 << l) + " (sites+map)", m3.set(id).size(),
-          m3.kernel_map(prev, id, k3_3, m3.set(prev).stride).num_pairs(), ms);
+          m3.kernel_map(prev, id, k3_3, ps.stride).num_pairs(), ms);
       lv3.push_back(id);
     }
     {
@@ -358,17 +370,12 @@ void bench_sparse(const Options& opt) {
           m3.kernel_map(lv3.back(), id, kz, m3.set(lv3.back()).stride).num_pairs(), 0.0);
     }
     for (int l = 0; l <= 3; ++l) {
-      const int id = lv3[l];
+      const CoordinateSet& cs = m3.set(lv3[l]);
       int64_t pairs = 0;
-      const double ms = time_ms([&] {
-        CoordinateManager tmp(&pool);
-        const int t = tmp.add(3, m3.set(id).coords, m3.set(id).stride, m3.set(id).shape);
-        pairs = tmp.submanifold_map(t, k3_3).num_pairs();
-      }) - time_ms([&] {
-        CoordinateManager tmp(&pool);
-        tmp.add(3, m3.set(id).coords, m3.set(id).stride, m3.set(id).shape);
-      });
-      row("3D subm k3 map, stride " + std::to_string(1 << l), m3.set(id).size(), pairs, ms);
+      const double ms = time_step(
+          &pool, mopt, [&](CoordinateManager& t) { t.add(3, cs.coords, cs.stride, cs.shape); },
+          [&](CoordinateManager& t) { pairs = t.submanifold_map(0, k3_3).num_pairs(); });
+      row("3D subm k3 map, stride " + std::to_string(1 << l), cs.size(), pairs, ms);
     }
 
     // ------------------------------------------------ convolutions
