@@ -520,7 +520,20 @@ int main(int argc, char** argv) {
               ""
 #endif
   );
+  {
+    char load[128] = "?";
+    if (FILE* f = std::fopen("/proc/loadavg", "r")) {
+      if (!std::fgets(load, sizeof load, f)) std::snprintf(load, sizeof load, "?");
+      std::fclose(f);
+    }
+    std::printf("load average at start: %s", load);
+  }
   if (opt.sparse) bench_sparse(opt);
   if (opt.dense) bench_dense(opt);
+  if (FILE* f = std::fopen("/proc/loadavg", "r")) {
+    char load[128];
+    if (std::fgets(load, sizeof load, f)) std::printf("\nload average at the end: %s", load);
+    std::fclose(f);
+  }
   return 0;
 }
