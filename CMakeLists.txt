@@ -75,7 +75,7 @@ if(INSMOS_ROS)
   # Every ROS dependency is required once catkin is there: a half-built ROS package is worse
   # than a clear configure error (use -DINSMOS_CORE_ONLY=ON to build without ROS).
   set(INSMOS_CATKIN_COMPONENTS
-    roscpp nodelet pluginlib tf2 tf2_ros tf2_eigen tf2_sensor_msgs sensor_msgs geometry_msgs
+    roscpp roslib nodelet pluginlib tf2 tf2_ros tf2_eigen tf2_sensor_msgs sensor_msgs geometry_msgs
     std_msgs visualization_msgs diagnostic_updater dynamic_reconfigure message_filters
     message_generation)
   find_package(catkin REQUIRED COMPONENTS ${INSMOS_CATKIN_COMPONENTS})
@@ -220,6 +220,22 @@ if(INSMOS_ROS)
     catkin_add_gtest(insmos_core_tests ${INSMOS_TEST_SOURCES})
     if(TARGET insmos_core_tests)
       insmos_configure_tests(insmos_core_tests)
+    endif()
+  endif()
+  # ROS-layer gtests (conversions, parameters): ROS message types, no master. They compile the
+  # src/ros sources they test instead of linking the nodelet library, which needs the whole core.
+  file(GLOB INSMOS_ROS_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test/ros/*.cpp)
+  if(CATKIN_ENABLE_TESTING AND INSMOS_ROS_TEST_SOURCES)
+    set(INSMOS_ROS_TESTED_SOURCES ${INSMOS_ROS_SOURCES})
+    list(FILTER INSMOS_ROS_TESTED_SOURCES EXCLUDE REGEX "_nodelet\\.cpp$")
+    catkin_add_gtest(insmos_ros_tests ${INSMOS_ROS_TEST_SOURCES} ${INSMOS_ROS_TESTED_SOURCES})
+    if(TARGET insmos_ros_tests)
+      # catkin_add_gtest uses the plain target_link_libraries signature, so no insmos_ros_target.
+      target_include_directories(insmos_ros_tests PRIVATE ${INSMOS_ROS_INCLUDE_DIRS})
+      target_compile_definitions(insmos_ros_tests PRIVATE ${INSMOS_ROS_DEFINITIONS})
+      target_compile_options(insmos_ros_tests PRIVATE ${INSMOS_WARNINGS})
+      target_link_libraries(insmos_ros_tests insmos_core ${INSMOS_ROS_LIBRARIES})
+      add_dependencies(insmos_ros_tests ${${PROJECT_NAME}_EXPORTED_TARGETS} ${catkin_EXPORTED_TARGETS})
     endif()
   endif()
   if(CATKIN_ENABLE_TESTING)

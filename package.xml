@@ -16,6 +16,7 @@
 
   <!-- ROS wrapper (src/ros) -->
   <depend>roscpp</depend>
+  <depend>roslib</depend>
   <depend>nodelet</depend>
   <depend>pluginlib</depend>
   <depend>tf2</depend>

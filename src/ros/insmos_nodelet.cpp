@@ -1,0 +1,365 @@
+#include "insmos_nodelet.hpp"
+
+#include <algorithm>
+#include <exception>
+#include <stdexcept>
+
+#include <pluginlib/class_list_macros.hpp>
+#include <ros/package.h>
+#include <tf2_eigen/tf2_eigen.h>
+#include <visualization_msgs/MarkerArray.h>
+
+#include "box_outputs.hpp"
+
+namespace insmos {
+namespace {
+
+double ms_between(std::chrono::steady_clock::time_point a, std::chrono::steady_clock::time_point b) {
+  return std::chrono::duration<double, std::milli>(b - a).count();
+}
+
+InsMOSConfig to_reconfigure(const RefinementConfig& r) {
+  InsMOSConfig c;
+  c.alpha0 = r.alpha0;
+  c.alpha1 = r.alpha1;
+  c.beta0 = r.beta0;
+  c.beta1 = r.beta1;
+  c.theta0 = r.theta0;
+  c.theta1 = r.theta1;
+  c.z_lift = r.z_lift;
+  c.match_xy = r.match_xy;
+  c.match_z = r.match_z;
+  c.match_size = r.match_size;
+  return c;
+}
+
+RefinementConfig from_reconfigure(const InsMOSConfig& c) {
+  RefinementConfig r;
+  r.alpha0 = c.alpha0;
+  r.alpha1 = c.alpha1;
+  r.beta0 = c.beta0;
+  r.beta1 = c.beta1;
+  r.theta0 = c.theta0;
+  r.theta1 = c.theta1;
+  r.z_lift = c.z_lift;
+  r.match_xy = c.match_xy;
+  r.match_z = c.match_z;
+  r.match_size = c.match_size;
+  return r;
+}
+
+std::string default_model_path() {
+  const std::string share = ros::package::getPath("insmos");
+  return share.empty() ? std::string() : share + "/models/default.json";
+}
+
+}  // namespace
+
+InsMOSNodelet::InsMOSNodelet() = default;
+
+InsMOSNodelet::~InsMOSNodelet() {
+  {
+    std::lock_guard<std::mutex> lock(jobs_mutex_);
+    stopping_ = true;
+  }
+  jobs_changed_.notify_all();
+  if (processing_thread_.joinable()) processing_thread_.join();
+}
+
+void InsMOSNodelet::onInit() {
+  // Parameters: the whole private namespace at once, translated and checked in one place.
+  XmlRpc::XmlRpcValue params;
+  getPrivateNodeHandle().getParam(getPrivateNodeHandle().getNamespace(), params);
+  try {
+    settings_ = ros1::read_settings(params, default_model_path());
+  } catch (const ros1::ParameterError& e) {
+    NODELET_FATAL("bad parameter %s", e.what());
+    throw;
+  }
+  for (const std::string& name : settings_.unknown) {
+    NODELET_WARN("unknown parameter ~%s is ignored (see docs/ROS.md for the parameters)", name.c_str());
+  }
+  load_model();
+  start_reconfigure();
+  processing_thread_ = std::thread(&InsMOSNodelet::processing_loop, this);
+  start_ros_io();
+}
+
+void InsMOSNodelet::load_model() {
+  const std::string& path = settings_.segmenter.model_path;
+  try {
+    segmenter_ = std::make_unique<Segmenter>(settings_.segmenter);
+    const RefinementConfig refinement = settings_.refinement.applied_to(segmenter_->refinement());
+    ros1::validate(refinement);
+    segmenter_->set_refinement(refinement);
+  } catch (const ros1::ParameterError& e) {
+    NODELET_FATAL("bad parameter %s (with the model's defaults from %s)", e.what(), path.c_str());
+    throw;
+  } catch (const std::exception& e) {
+    NODELET_FATAL("cannot load the model ~model = '%s': %s", path.c_str(), e.what());
+    throw std::runtime_error("insmos: cannot load the model '" + path + "': " + e.what());
+  }
+  const ModelInfo& info = segmenter_->model_info();
+  NODELET_INFO("model '%s' (%s): window of %d scans every %.3f s, refinement %s, %d threads",
+               info.path.c_str(), info.name.c_str(), settings_.segmenter.n_scans.value_or(info.n_scans),
+               info.delta_t, settings_.segmenter.refine ? "on" : "off", settings_.segmenter.num_threads);
+}
+
+void InsMOSNodelet::start_reconfigure() {
+  // The server starts from the .cfg defaults (or the ~parameters); replace them with the values
+  // in effect, which may be the model's, before the first callback.
+  reconfigure_ = std::make_unique<dynamic_reconfigure::Server<InsMOSConfig>>(reconfigure_mutex_,
+                                                                             getPrivateNodeHandle());
+  InsMOSConfig current = to_reconfigure(segmenter_->refinement());
+  reconfigure_->updateConfig(current);
+  reconfigure_->setCallback(
+      [this](InsMOSConfig& config, std::uint32_t level) { on_reconfigure(config, level); });
+}
+
+void InsMOSNodelet::start_ros_io() {
+  ros::NodeHandle& nh = getNodeHandle();
+  ros::NodeHandle& pnh = getPrivateNodeHandle();
+  const ros1::NodeOptions& options = settings_.node;
+  const auto queue = static_cast<std::uint32_t>(options.queue_size);
+
+  moving_points_pub_ = pnh.advertise<sensor_msgs::PointCloud2>("moving_points", 2);
+  static_points_pub_ = pnh.advertise<sensor_msgs::PointCloud2>("static_points", 2);
+  labeled_points_pub_ = pnh.advertise<sensor_msgs::PointCloud2>("labeled_points", 2);
+  boxes_pub_ = pnh.advertise<ros1::BoundingBoxArrayMsg>("boxes", 2);
+  moving_boxes_pub_ = pnh.advertise<ros1::BoundingBoxArrayMsg>("moving_boxes", 2);
+  static_boxes_pub_ = pnh.advertise<ros1::BoundingBoxArrayMsg>("static_boxes", 2);
+  markers_pub_ = pnh.advertise<visualization_msgs::MarkerArray>("markers", 2);
+
+  diagnostics_ = std::make_unique<diagnostic_updater::Updater>(nh, pnh, getName());
+  diagnostics_->setHardwareID("insmos");
+  diagnostics_->add("InsMOS", [this](diagnostic_updater::DiagnosticStatusWrapper& status) {
+    stats_.report(status);
+  });
+  // Wall time: under use_sim_time a paused bag must not silence the diagnostics.
+  diagnostics_timer_ = nh.createWallTimer(ros::WallDuration(options.diagnostic_period),
+                                          [this](const ros::WallTimerEvent&) { diagnostics_->force_update(); });
+
+  tf_buffer_ = std::make_unique<tf2_ros::Buffer>();
+  tf_listener_ = std::make_unique<tf2_ros::TransformListener>(*tf_buffer_, nh);
+  tf_filter_ = std::make_unique<tf2_ros::MessageFilter<sensor_msgs::PointCloud2>>(
+      *tf_buffer_, options.odom_frame, queue, nh);
+  tf_filter_->registerCallback(&InsMOSNodelet::on_tf_ready, this);
+  tf_filter_->registerFailureCallback(
+      [this](const CloudConstPtr& cloud, tf2_ros::filter_failure_reasons::FilterFailureReason reason) {
+        on_tf_failure(cloud, reason);
+      });
+  const double check_period = std::clamp(options.tf_timeout / 4, 0.01, 0.25);
+  tf_timeout_timer_ =
+      nh.createWallTimer(ros::WallDuration(check_period), &InsMOSNodelet::check_tf_timeouts, this);
+
+  // The subscriber feeds on_cloud, which counts the scan and then hands it to the tf filter.
+  // Its own queue is generous: the callbacks are quick, and a cloud roscpp drops from this queue
+  // would be dropped uncounted.
+  cloud_sub_.subscribe(nh, "points", std::max<std::uint32_t>(queue, 10));
+  cloud_sub_.registerCallback(&InsMOSNodelet::on_cloud, this);
+  NODELET_INFO("listening on %s, waiting for tf %s -> cloud frame (timeout %.2f s)",
+               nh.resolveName("points").c_str(), options.odom_frame.c_str(), options.tf_timeout);
+}
+
+// ---------------------------------------------------------------- callback queue
+void InsMOSNodelet::on_cloud(const CloudConstPtr& cloud) {
+  stats_.received();
+  waiting_for_tf_[cloud.get()] = WaitingForTf{Clock::now(), cloud->header.frame_id, cloud->header.stamp};
+  tf_filter_->add(cloud);
+}
+
+void InsMOSNodelet::on_tf_ready(const CloudConstPtr& cloud) {
+  auto waiting = waiting_for_tf_.find(cloud.get());
+  if (waiting == waiting_for_tf_.end()) return;  // timed out before: counted already
+  const Clock::time_point arrived = waiting->second.arrived;
+  waiting_for_tf_.erase(waiting);
+
+  Job job{cloud, Eigen::Isometry3d::Identity(), arrived, Clock::now()};
+  try {
+    job.pose = tf2::transformToEigen(
+        tf_buffer_->lookupTransform(settings_.node.odom_frame, cloud->header.frame_id, cloud->header.stamp));
+  } catch (const tf2::TransformException& e) {
+    drop(ros1::DropReason::TfLookupFailed, *cloud, e.what());
+    return;
+  }
+  std::optional<Job> overrun;
+  {
+    std::lock_guard<std::mutex> lock(jobs_mutex_);
+    if (jobs_.size() >= static_cast<std::size_t>(settings_.node.queue_size)) {
+      overrun = std::move(jobs_.front());  // the oldest goes: latency matters more than history
+      jobs_.pop_front();
+    }
+    jobs_.push_back(std::move(job));
+  }
+  jobs_changed_.notify_one();
+  if (overrun) {
+    drop(ros1::DropReason::Overloaded, *overrun->cloud,
+         "the core is slower than the input; " + std::to_string(settings_.node.queue_size) +
+             " newer scans were waiting (~queue_size)");
+  }
+}
+
+void InsMOSNodelet::on_tf_failure(const CloudConstPtr& cloud,
+                                  tf2_ros::filter_failure_reasons::FilterFailureReason reason) {
+  if (!waiting_for_tf_.erase(cloud.get())) return;  // timed out before: counted already
+  switch (reason) {
+    case tf2_ros::filter_failure_reasons::EmptyFrameID:
+      drop(ros1::DropReason::MalformedCloud, *cloud, "empty header.frame_id");
+      break;
+    case tf2_ros::filter_failure_reasons::OutTheBack:
+      drop(ros1::DropReason::TfTooOld, *cloud, "stamp is older than the tf buffer holds");
+      break;
+    default:
+      drop(ros1::DropReason::TfUnavailable, *cloud,
+           "tf2_ros::MessageFilter gave up (its queue of ~queue_size scans waiting for tf was full, "
+           "or the transform failed)");
+  }
+}
+
+void InsMOSNodelet::check_tf_timeouts(const ros::WallTimerEvent&) {
+  const Clock::time_point now = Clock::now();
+  const auto timeout = std::chrono::duration<double>(settings_.node.tf_timeout);
+  for (auto it = waiting_for_tf_.begin(); it != waiting_for_tf_.end();) {
+    if (now - it->second.arrived <= timeout) {
+      ++it;
+      continue;
+    }
+    std::string why;
+    tf_buffer_->canTransform(settings_.node.odom_frame, it->second.frame, it->second.stamp, &why);
+    stats_.dropped(ros1::DropReason::TfTimeout);
+    NODELET_WARN_THROTTLE(1.0, "dropped a scan (frame '%s', stamp %.3f): no tf %s -> %s within "
+                          "~tf_timeout = %.2f s: %s", it->second.frame.c_str(), it->second.stamp.toSec(),
+                          settings_.node.odom_frame.c_str(), it->second.frame.c_str(),
+                          settings_.node.tf_timeout, why.c_str());
+    it = waiting_for_tf_.erase(it);
+  }
+}
+
+void InsMOSNodelet::on_reconfigure(InsMOSConfig& config, std::uint32_t /*level*/) {
+  const RefinementConfig refinement = from_reconfigure(config);
+  try {
+    ros1::validate(refinement);  // the .cfg ranges already clamp; this keeps one rule
+  } catch (const ros1::ParameterError& e) {
+    NODELET_ERROR("dynamic_reconfigure: %s; keeping the current thresholds", e.what());
+    return;
+  }
+  std::lock_guard<std::mutex> lock(refinement_mutex_);
+  new_refinement_ = refinement;
+}
+
+void InsMOSNodelet::drop(ros1::DropReason reason, const sensor_msgs::PointCloud2& cloud, const std::string& why) {
+  stats_.dropped(reason);
+  NODELET_WARN_THROTTLE(1.0, "dropped a scan (%s; frame '%s', stamp %.3f): %s", ros1::reason_name(reason),
+                        cloud.header.frame_id.c_str(), cloud.header.stamp.toSec(), why.c_str());
+}
+
+// ---------------------------------------------------------------- processing thread
+void InsMOSNodelet::processing_loop() {
+  for (;;) {
+    Job job;
+    {
+      std::unique_lock<std::mutex> lock(jobs_mutex_);
+      jobs_changed_.wait(lock, [this] { return stopping_ || !jobs_.empty(); });
+      if (stopping_) return;
+      job = std::move(jobs_.front());
+      jobs_.pop_front();
+    }
+    process(job);
+  }
+}
+
+void InsMOSNodelet::process(const Job& job) {
+  {
+    std::lock_guard<std::mutex> lock(refinement_mutex_);
+    if (new_refinement_) {
+      segmenter_->set_refinement(*new_refinement_);
+      new_refinement_.reset();
+    }
+  }
+  const sensor_msgs::PointCloud2& cloud = *job.cloud;
+  ros1::ScanLatency latency;
+  latency.tf_wait = ms_between(job.arrived, job.tf_ready);
+  const Clock::time_point start = Clock::now();
+  latency.queue = ms_between(job.tf_ready, start);
+
+  ros1::ConvertedCloud converted;
+  try {
+    converted = ros1::to_points(cloud, {settings_.node.intensity_field, settings_.node.intensity_scale});
+  } catch (const ros1::MalformedCloud& e) {
+    drop(ros1::DropReason::MalformedCloud, cloud, e.what());
+    return;
+  }
+  if (!converted.has_intensity && !settings_.node.intensity_field.empty() && converted.points.rows() > 0) {
+    NODELET_WARN_ONCE("the clouds have no field '%s' (~intensity_field): intensity 0 is used",
+                      settings_.node.intensity_field.c_str());
+  }
+  const Clock::time_point converted_at = Clock::now();
+  latency.convert = ms_between(start, converted_at);
+
+  // An empty cloud is answered with empty outputs; it does not enter the window.
+  SegmentationResult result;
+  const auto n = static_cast<std::size_t>(converted.points.rows());
+  if (n > 0) {
+    try {
+      result = segmenter_->process(converted.points, job.pose, cloud.header.stamp.toSec());
+      if (result.moving.size() != n) {
+        throw std::logic_error("answered " + std::to_string(result.moving.size()) + " of " +
+                               std::to_string(n) + " points");
+      }
+    } catch (const std::exception& e) {
+      drop(ros1::DropReason::CoreException, cloud, e.what());
+      return;
+    }
+  }
+  if (result.history_reset) {
+    NODELET_INFO("stamp %.3f does not follow the previous scan's: the window and the refinement "
+                 "history restarted", cloud.header.stamp.toSec());
+  }
+  latency.core = result.timings;
+
+  const Clock::time_point publish_start = Clock::now();
+  publish(job, converted, result);
+  const Clock::time_point done = Clock::now();
+  latency.publish = ms_between(publish_start, done);
+  latency.end_to_end = ms_between(job.arrived, done);
+
+  ros1::ScanSummary summary;
+  summary.points = n;
+  summary.invalid_points = result.invalid_points;
+  summary.moving_points = static_cast<std::size_t>(std::count_if(result.moving.begin(), result.moving.end(), [](std::uint8_t m) { return m != 0; }));
+  summary.boxes = result.boxes.size();
+  summary.moving_boxes = static_cast<std::size_t>(
+      std::count_if(result.boxes.begin(), result.boxes.end(), [](const Box& b) { return b.moving; }));
+  summary.window_scans = result.window_scans;
+  summary.history_reset = result.history_reset;
+  stats_.answered(latency, summary);
+}
+
+void InsMOSNodelet::publish(const Job& job, const ros1::ConvertedCloud& converted, const SegmentationResult& result) {
+  const sensor_msgs::PointCloud2& cloud = *job.cloud;
+  const std_msgs::Header& header = cloud.header;
+  // Only what someone listens to is built.
+  if (moving_points_pub_.getNumSubscribers()) {
+    moving_points_pub_.publish(ros1::select_points(cloud, result.moving, true));
+  }
+  if (static_points_pub_.getNumSubscribers()) {
+    static_points_pub_.publish(ros1::select_points(cloud, result.moving, false));
+  }
+  if (labeled_points_pub_.getNumSubscribers()) {
+    labeled_points_pub_.publish(ros1::labeled_cloud(header, cloud.width, cloud.height, converted.points, result));
+  }
+  const std::pair<ros::Publisher*, ros1::BoxSelection> box_topics[] = {
+      {&boxes_pub_, ros1::BoxSelection::All},
+      {&moving_boxes_pub_, ros1::BoxSelection::Moving},
+      {&static_boxes_pub_, ros1::BoxSelection::Static}};
+  for (const auto& [pub, selection] : box_topics) {
+    if (pub->getNumSubscribers()) pub->publish(ros1::boxes_message(header, result.boxes, selection));
+  }
+  if (markers_pub_.getNumSubscribers()) {
+    markers_pub_.publish(ros1::box_markers(header, result.boxes, segmenter_->model_info().class_names));
+  }
+}
+
+}  // namespace insmos
+
+PLUGINLIB_EXPORT_CLASS(insmos::InsMOSNodelet, nodelet::Nodelet)

@@ -1,0 +1,220 @@
+#include "params.hpp"
+
+#include <cmath>
+#include <map>
+#include <set>
+#include <sstream>
+
+namespace insmos::ros1 {
+namespace {
+
+const char* type_name(XmlRpc::XmlRpcValue::Type type) {
+  switch (type) {
+    case XmlRpc::XmlRpcValue::TypeBoolean: return "a bool";
+    case XmlRpc::XmlRpcValue::TypeInt: return "an int";
+    case XmlRpc::XmlRpcValue::TypeDouble: return "a double";
+    case XmlRpc::XmlRpcValue::TypeString: return "a string";
+    case XmlRpc::XmlRpcValue::TypeArray: return "a list";
+    case XmlRpc::XmlRpcValue::TypeStruct: return "a dictionary";
+    default: return "something else";
+  }
+}
+
+std::string to_text(const XmlRpc::XmlRpcValue& value) {
+  std::ostringstream out;
+  value.write(out);
+  return out.str();
+}
+
+// Reads typed private parameters out of the namespace struct, remembering which names it read
+// so the rest can be reported as unknown.
+class Reader {
+ public:
+  explicit Reader(const XmlRpc::XmlRpcValue& params) {
+    if (params.getType() == XmlRpc::XmlRpcValue::TypeStruct) {
+      for (auto it = params.begin(); it != params.end(); ++it) values_[it->first] = it->second;
+    } else if (params.valid()) {
+      throw ParameterError("the private namespace must hold parameters, got " + to_text(params));
+    }
+  }
+
+  [[noreturn]] void fail(const std::string& name, const std::string& what) const {
+    std::string message = "~" + name + ": " + what;
+    auto it = values_.find(name);
+    if (it != values_.end()) message += ", got " + to_text(it->second);
+    throw ParameterError(message);
+  }
+
+  std::optional<double> number(const std::string& name) {
+    XmlRpc::XmlRpcValue* value = find(name);
+    if (!value) return std::nullopt;
+    double result = 0;
+    if (value->getType() == XmlRpc::XmlRpcValue::TypeDouble) {
+      result = static_cast<double>(*value);
+    } else if (value->getType() == XmlRpc::XmlRpcValue::TypeInt) {
+      result = static_cast<int>(*value);  // YAML writes 1 for 1.0
+    } else {
+      fail(name, std::string("expected a number, not ") + type_name(value->getType()));
+    }
+    if (!std::isfinite(result)) fail(name, "expected a finite number");
+    return result;
+  }
+
+  std::optional<int> integer(const std::string& name) {
+    XmlRpc::XmlRpcValue* value = find(name);
+    if (!value) return std::nullopt;
+    if (value->getType() != XmlRpc::XmlRpcValue::TypeInt) {
+      fail(name, std::string("expected an integer, not ") + type_name(value->getType()));
+    }
+    return static_cast<int>(*value);
+  }
+
+  std::optional<bool> boolean(const std::string& name) {
+    XmlRpc::XmlRpcValue* value = find(name);
+    if (!value) return std::nullopt;
+    if (value->getType() != XmlRpc::XmlRpcValue::TypeBoolean) {
+      fail(name, std::string("expected true or false, not ") + type_name(value->getType()));
+    }
+    return static_cast<bool>(*value);
+  }
+
+  std::optional<std::string> text(const std::string& name) {
+    XmlRpc::XmlRpcValue* value = find(name);
+    if (!value) return std::nullopt;
+    if (value->getType() != XmlRpc::XmlRpcValue::TypeString) {
+      fail(name, std::string("expected a string, not ") + type_name(value->getType()));
+    }
+    return static_cast<std::string>(*value);
+  }
+
+  // Range checks name the parameter and the allowed range.
+  template <typename T>
+  std::optional<T> in_range(const std::string& name, std::optional<T> value, T low, T high) {
+    if (value && !(*value >= low && *value <= high)) {
+      std::ostringstream what;
+      what << "expected a value in [" << low << ", " << high << "]";
+      fail(name, what.str());
+    }
+    return value;
+  }
+  std::optional<double> positive(const std::string& name, std::optional<double> value) {
+    if (value && !(*value > 0)) fail(name, "expected a value > 0");
+    return value;
+  }
+
+  std::vector<std::string> unread() const {
+    std::vector<std::string> names;
+    for (const auto& [name, value] : values_) {
+      if (!read_.count(name) && !is_foreign_parameter(name)) names.push_back(name);
+    }
+    return names;
+  }
+
+ private:
+  XmlRpc::XmlRpcValue* find(const std::string& name) {
+    read_.insert(name);
+    auto it = values_.find(name);
+    return it == values_.end() ? nullptr : &it->second;
+  }
+
+  std::map<std::string, XmlRpc::XmlRpcValue> values_;
+  std::set<std::string> read_;
+};
+
+std::string strip_leading_slash(std::string frame) {
+  while (!frame.empty() && frame.front() == '/') frame.erase(0, 1);
+  return frame;
+}
+
+// The thresholds' ranges, shared by parameter reading and the check of the resolved config.
+constexpr double kMaxDistance = 100.0;  // m, match and lift distances
+constexpr int kMaxCount = 1000;         // cars, past scans, matches
+
+}  // namespace
+
+RefinementConfig RefinementOverrides::applied_to(RefinementConfig r) const {
+  if (alpha0) r.alpha0 = *alpha0;
+  if (alpha1) r.alpha1 = *alpha1;
+  if (beta0) r.beta0 = *beta0;
+  if (beta1) r.beta1 = *beta1;
+  if (theta0) r.theta0 = *theta0;
+  if (theta1) r.theta1 = *theta1;
+  if (z_lift) r.z_lift = *z_lift;
+  if (match_xy) r.match_xy = *match_xy;
+  if (match_z) r.match_z = *match_z;
+  if (match_size) r.match_size = *match_size;
+  return r;
+}
+
+bool RefinementOverrides::empty() const {
+  return !(alpha0 || alpha1 || beta0 || beta1 || theta0 || theta1 || z_lift || match_xy || match_z ||
+           match_size);
+}
+
+Settings read_settings(const XmlRpc::XmlRpcValue& params, const std::string& default_model) {
+  Reader p(params);
+  Settings s;
+
+  s.segmenter.model_path = p.text("model").value_or(default_model);
+  if (s.segmenter.model_path.empty()) p.fail("model", "expected the path of a model .json");
+  s.segmenter.n_scans = p.in_range("n_scans", p.integer("n_scans"), 1, 100);
+  s.segmenter.num_threads = p.in_range("num_threads", p.integer("num_threads"), 1, 256).value_or(2);
+  s.segmenter.refine = p.boolean("refine").value_or(true);
+
+  // Type checks here; ranges in validate(), the one table also used once the model's own
+  // defaults are known. Unset fields keep RefinementConfig's (valid) defaults, so an error
+  // names a parameter that was given.
+  RefinementOverrides& r = s.refinement;
+  r.alpha0 = p.number("alpha0");
+  r.alpha1 = p.number("alpha1");
+  r.beta0 = p.number("beta0");
+  r.beta1 = p.integer("beta1");
+  r.theta0 = p.integer("theta0");
+  r.theta1 = p.integer("theta1");
+  r.z_lift = p.number("z_lift");
+  r.match_xy = p.number("match_xy");
+  r.match_z = p.number("match_z");
+  r.match_size = p.number("match_size");
+  validate(r.applied_to(RefinementConfig{}));
+
+  NodeOptions& n = s.node;
+  n.odom_frame = strip_leading_slash(p.text("odom_frame").value_or(n.odom_frame));
+  if (n.odom_frame.empty()) p.fail("odom_frame", "expected a frame id");
+  n.intensity_field = p.text("intensity_field").value_or(n.intensity_field);
+  n.intensity_scale = static_cast<float>(
+      p.positive("intensity_scale", p.number("intensity_scale")).value_or(n.intensity_scale));
+  n.tf_timeout = p.positive("tf_timeout", p.number("tf_timeout")).value_or(n.tf_timeout);
+  n.queue_size = p.in_range("queue_size", p.integer("queue_size"), 1, 1000).value_or(n.queue_size);
+  n.diagnostic_period =
+      p.positive("diagnostic_period", p.number("diagnostic_period")).value_or(n.diagnostic_period);
+
+  s.unknown = p.unread();
+  return s;
+}
+
+void validate(const RefinementConfig& r) {
+  auto check = [](const char* name, double value, double low, double high) {
+    if (!(value >= low && value <= high)) {
+      std::ostringstream message;
+      message << "~" << name << ": expected a value in [" << low << ", " << high << "], got " << value;
+      throw ParameterError(message.str());
+    }
+  };
+  check("alpha0", r.alpha0, 0, 1);
+  check("alpha1", r.alpha1, 0, 1);
+  check("beta0", r.beta0, 0, 1);
+  check("beta1", r.beta1, 0, kMaxCount);
+  check("theta0", r.theta0, 0, kMaxCount);
+  check("theta1", r.theta1, 0, kMaxCount);
+  check("z_lift", r.z_lift, 0, kMaxDistance);
+  check("match_xy", r.match_xy, 0, kMaxDistance);
+  check("match_z", r.match_z, 0, kMaxDistance);
+  check("match_size", r.match_size, 0, kMaxDistance);
+}
+
+bool is_foreign_parameter(const std::string& name) {
+  static const std::set<std::string> foreign = {"num_worker_threads", "use_sim_time"};
+  return foreign.count(name) > 0;
+}
+
+}  // namespace insmos::ros1

@@ -1,0 +1,90 @@
+// Counters and latencies of the nodelet, reported through diagnostic_updater. Every scan that
+// arrives is counted once as received and, later, once as answered or dropped (with a reason),
+// so received = answered + dropped + pending at any time. Thread-safe: the ROS callbacks and the
+// processing thread both report here.
+#pragma once
+
+#include <array>
+#include <chrono>
+#include <cstddef>
+#include <cstdint>
+#include <mutex>
+#include <string>
+
+#include <diagnostic_updater/DiagnosticStatusWrapper.h>
+
+#include "insmos/segmenter.hpp"
+
+namespace insmos::ros1 {
+
+enum class DropReason {
+  TfTimeout,       // its tf (odom_frame -> cloud frame at the stamp) did not come within tf_timeout
+  TfUnavailable,   // tf2_ros::MessageFilter gave up (queue full of scans waiting for tf, or failed)
+  TfTooOld,        // stamp older than the tf buffer (MessageFilter: OutTheBack)
+  TfLookupFailed,  // MessageFilter said ready but lookupTransform threw
+  MalformedCloud,  // unreadable layout, or an empty frame_id
+  Overloaded,      // the core was busy and queue_size newer scans were waiting
+  CoreException,   // Segmenter::process threw
+  kCount
+};
+const char* reason_name(DropReason reason);  // "tf_timeout", ... (diagnostic keys "dropped: <name>")
+
+/// Milliseconds of one answered scan around the core's own stage timings.
+struct ScanLatency {
+  double tf_wait = 0;    // arrival -> tf available
+  double queue = 0;      // tf available -> core starts
+  double convert = 0;    // PointCloud2 -> PointsXYZI
+  StageTimings core;     // the core's stages (total = Segmenter::process)
+  double publish = 0;    // building and publishing the outputs
+  double end_to_end = 0; // arrival -> outputs published
+};
+
+struct ScanSummary {
+  std::size_t points = 0;
+  std::size_t invalid_points = 0;
+  std::size_t moving_points = 0;
+  std::size_t boxes = 0;
+  std::size_t moving_boxes = 0;
+  int window_scans = 0;
+  bool history_reset = false;
+};
+
+class ScanStats {
+ public:
+  ScanStats();
+
+  void received();
+  void dropped(DropReason reason);
+  void answered(const ScanLatency& latency, const ScanSummary& summary);
+
+  /// Fills a diagnostic status (counts since start, rates and mean/max latencies since the
+  /// previous report) and starts a new report period.
+  void report(diagnostic_updater::DiagnosticStatusWrapper& status);
+
+  std::uint64_t received_count() const;
+  std::uint64_t answered_count() const;
+  std::uint64_t dropped_count(DropReason reason) const;
+
+ private:
+  struct Accumulator {
+    double sum = 0, max = 0;
+    std::uint64_t n = 0;
+    void add(double value);
+    double mean() const { return n ? sum / double(n) : 0.0; }
+  };
+  static constexpr std::size_t kReasons = static_cast<std::size_t>(DropReason::kCount);
+  // Latencies reported, in this order, with these names.
+  static constexpr std::size_t kLatencies = 11;
+
+  mutable std::mutex mutex_;
+  std::uint64_t received_ = 0, answered_ = 0, history_resets_ = 0;
+  std::array<std::uint64_t, kReasons> dropped_{};
+  // Since the previous report.
+  std::uint64_t period_received_ = 0, period_answered_ = 0, period_dropped_ = 0;
+  std::array<Accumulator, kLatencies> latency_{};
+  std::chrono::steady_clock::time_point period_start_;
+  ScanSummary last_;
+  double last_end_to_end_ = 0;
+};
+
+}  // namespace insmos::ros1

@@ -1,0 +1,245 @@
+#include "cloud_conversion.hpp"
+
+#include <cmath>
+#include <cstring>
+#include <limits>
+#include <string>
+#include <vector>
+
+#include <gtest/gtest.h>
+#include <sensor_msgs/PointField.h>
+
+namespace insmos::ros1 {
+namespace {
+
+using sensor_msgs::PointField;
+
+struct FieldSpec {
+  std::string name;
+  std::uint32_t offset;
+  std::uint8_t datatype;
+};
+
+// A cloud of `width` x `height` points with the given fields, point_step, and `row_padding`
+// bytes after each row; point k gets x = k, y = 10 + k, z = -k, every other field = 100 + k.
+sensor_msgs::PointCloud2 make_cloud(const std::vector<FieldSpec>& fields, std::uint32_t point_step,
+                                    std::uint32_t width, std::uint32_t height = 1,
+                                    std::uint32_t row_padding = 0) {
+  sensor_msgs::PointCloud2 cloud;
+  cloud.header.frame_id = "lidar";
+  cloud.header.stamp.fromSec(12.5);
+  cloud.width = width;
+  cloud.height = height;
+  cloud.point_step = point_step;
+  cloud.row_step = width * point_step + row_padding;
+  cloud.is_dense = true;
+  for (const FieldSpec& f : fields) {
+    PointField field;
+    field.name = f.name;
+    field.offset = f.offset;
+    field.datatype = f.datatype;
+    field.count = 1;
+    cloud.fields.push_back(field);
+  }
+  cloud.data.assign(std::size_t(cloud.row_step) * height, 0xAB);  // padding is garbage
+  for (std::uint32_t r = 0; r < height; ++r) {
+    for (std::uint32_t c = 0; c < width; ++c) {
+      const double k = r * width + c;
+      std::uint8_t* p = cloud.data.data() + r * cloud.row_step + c * point_step;
+      for (const FieldSpec& f : fields) {
+        const double value = f.name == "x" ? k : f.name == "y" ? 10 + k : f.name == "z" ? -k : 100 + k;
+        auto put = [&](auto v) { std::memcpy(p + f.offset, &v, sizeof v); };
+        switch (f.datatype) {
+          case PointField::INT8: put(static_cast<std::int8_t>(value)); break;
+          case PointField::UINT8: put(static_cast<std::uint8_t>(value)); break;
+          case PointField::INT16: put(static_cast<std::int16_t>(value)); break;
+          case PointField::UINT16: put(static_cast<std::uint16_t>(value)); break;
+          case PointField::INT32: put(static_cast<std::int32_t>(value)); break;
+          case PointField::UINT32: put(static_cast<std::uint32_t>(value)); break;
+          case PointField::FLOAT32: put(static_cast<float>(value)); break;
+          case PointField::FLOAT64: put(value); break;
+        }
+      }
+    }
+  }
+  return cloud;
+}
+
+const std::vector<FieldSpec> kXYZI = {{"x", 0, PointField::FLOAT32}, {"y", 4, PointField::FLOAT32},
+                                      {"z", 8, PointField::FLOAT32}, {"intensity", 12, PointField::FLOAT32}};
+
+void expect_points(const PointsXYZI& points, std::size_t n, bool with_intensity, float scale = 1) {
+  ASSERT_EQ(points.rows(), static_cast<Eigen::Index>(n));
+  for (std::size_t k = 0; k < n; ++k) {
+    const auto r = static_cast<Eigen::Index>(k);
+    EXPECT_FLOAT_EQ(points(r, 0), float(k)) << k;
+    EXPECT_FLOAT_EQ(points(r, 1), float(10 + k)) << k;
+    EXPECT_FLOAT_EQ(points(r, 2), -float(k)) << k;
+    EXPECT_FLOAT_EQ(points(r, 3), with_intensity ? float(100 + k) * scale : 0.0f) << k;
+  }
+}
+
+TEST(CloudConversion, PackedXYZIIsCopied) {
+  const auto cloud = make_cloud(kXYZI, 16, 7);
+  const ConvertedCloud out = to_points(cloud, {"intensity", 1.0f});
+  EXPECT_TRUE(out.has_intensity);
+  expect_points(out.points, 7, true);
+}
+
+TEST(CloudConversion, IntensityScaleAppliesOnEveryPath) {
+  expect_points(to_points(make_cloud(kXYZI, 16, 5), {"intensity", 0.5f}).points, 5, true, 0.5f);
+  expect_points(to_points(make_cloud(kXYZI, 20, 5), {"intensity", 0.5f}).points, 5, true, 0.5f);
+}
+
+TEST(CloudConversion, Float64PaddedOrganisedCloud) {
+  // Ouster-like: float64 coordinates, uint16 reflectivity, padding between points and rows.
+  const std::vector<FieldSpec> fields = {{"t", 0, PointField::UINT32},
+                                         {"x", 8, PointField::FLOAT64},
+                                         {"y", 16, PointField::FLOAT64},
+                                         {"z", 24, PointField::FLOAT64},
+                                         {"reflectivity", 34, PointField::UINT16}};
+  const auto cloud = make_cloud(fields, 48, 4, 3, 8);
+  const ConvertedCloud out = to_points(cloud, {"reflectivity", 1.0f});
+  EXPECT_TRUE(out.has_intensity);
+  expect_points(out.points, 12, true);
+}
+
+TEST(CloudConversion, EveryNumericIntensityType) {
+  for (std::uint8_t type : {PointField::INT8, PointField::UINT8, PointField::INT16, PointField::UINT16,
+                            PointField::INT32, PointField::UINT32, PointField::FLOAT32, PointField::FLOAT64}) {
+    const std::vector<FieldSpec> fields = {{"x", 0, PointField::FLOAT32}, {"y", 4, PointField::FLOAT32},
+                                           {"z", 8, PointField::FLOAT32}, {"remission", 16, type}};
+    const ConvertedCloud out = to_points(make_cloud(fields, 24, 20), {"remission", 1.0f});
+    expect_points(out.points, 20, true);
+  }
+}
+
+TEST(CloudConversion, MissingIntensityIsZero) {
+  const std::vector<FieldSpec> xyz = {{"x", 0, PointField::FLOAT32}, {"y", 4, PointField::FLOAT32},
+                                      {"z", 8, PointField::FLOAT32}};
+  ConvertedCloud out = to_points(make_cloud(xyz, 16, 6), {"intensity", 1.0f});
+  EXPECT_FALSE(out.has_intensity);
+  expect_points(out.points, 6, false);
+  // An empty field name reads no intensity even where there is one.
+  out = to_points(make_cloud(kXYZI, 16, 6), {"", 1.0f});
+  EXPECT_FALSE(out.has_intensity);
+  expect_points(out.points, 6, false);
+}
+
+TEST(CloudConversion, NonFinitePointsArePassedOn) {
+  auto cloud = make_cloud(kXYZI, 16, 3);
+  const float nan = std::numeric_limits<float>::quiet_NaN(), inf = std::numeric_limits<float>::infinity();
+  std::memcpy(cloud.data.data() + 16 + 0, &nan, 4);
+  std::memcpy(cloud.data.data() + 32 + 8, &inf, 4);
+  const PointsXYZI points = to_points(cloud, {}).points;
+  ASSERT_EQ(points.rows(), 3);
+  EXPECT_TRUE(std::isnan(points(1, 0)));
+  EXPECT_TRUE(std::isinf(points(2, 2)));
+}
+
+TEST(CloudConversion, EmptyCloudIsAnswered) {
+  sensor_msgs::PointCloud2 cloud;  // no fields at all
+  EXPECT_EQ(to_points(cloud, {}).points.rows(), 0);
+  EXPECT_EQ(to_points(make_cloud(kXYZI, 16, 0), {}).points.rows(), 0);
+}
+
+void expect_malformed(const sensor_msgs::PointCloud2& cloud, const std::string& words) {
+  try {
+    to_points(cloud, {});
+    ADD_FAILURE() << "accepted a malformed cloud (" << words << ")";
+  } catch (const MalformedCloud& e) {
+    EXPECT_NE(std::string(e.what()).find(words), std::string::npos) << e.what();
+  }
+}
+
+TEST(CloudConversion, MalformedCloudsAreRejectedWithTheReason) {
+  auto big_endian = make_cloud(kXYZI, 16, 3);
+  big_endian.is_bigendian = true;
+  expect_malformed(big_endian, "big-endian");
+
+  expect_malformed(make_cloud({{"x", 0, PointField::FLOAT32}, {"y", 4, PointField::FLOAT32}}, 12, 3),
+                   "no field 'z'");
+  expect_malformed(make_cloud({{"x", 0, PointField::INT16}, {"y", 4, PointField::FLOAT32},
+                               {"z", 8, PointField::FLOAT32}}, 12, 3),
+                   "float32 or float64");
+  expect_malformed(make_cloud({{"x", 0, PointField::FLOAT32}, {"y", 4, PointField::FLOAT32},
+                               {"z", 10, PointField::FLOAT32}}, 12, 3),
+                   "beyond point_step");
+
+  auto short_data = make_cloud(kXYZI, 16, 3);
+  short_data.data.resize(40);
+  expect_malformed(short_data, "data has 40 bytes");
+
+  auto bad_row_step = make_cloud(kXYZI, 16, 3);
+  bad_row_step.row_step = 20;
+  expect_malformed(bad_row_step, "row_step");
+
+  auto bad_type = make_cloud(kXYZI, 16, 3);
+  bad_type.fields[3].datatype = 42;
+  try {
+    to_points(bad_type, {"intensity", 1.0f});
+    ADD_FAILURE() << "accepted an unknown datatype";
+  } catch (const MalformedCloud& e) {
+    EXPECT_NE(std::string(e.what()).find("unknown datatype"), std::string::npos) << e.what();
+  }
+}
+
+TEST(CloudConversion, SelectPointsKeepsTheInputLayout) {
+  const std::vector<FieldSpec> fields = {{"x", 0, PointField::FLOAT64}, {"y", 8, PointField::FLOAT64},
+                                         {"z", 16, PointField::FLOAT64}, {"ring", 24, PointField::UINT16}};
+  const auto cloud = make_cloud(fields, 32, 3, 2, 4);  // organised, padded rows
+  const std::vector<std::uint8_t> moving = {0, 1, 0, 0, 1, 1};
+  const auto moved = select_points(cloud, moving, true);
+  const auto stayed = select_points(cloud, moving, false);
+  EXPECT_EQ(moved.header.frame_id, "lidar");
+  EXPECT_EQ(moved.header.stamp, cloud.header.stamp);
+  EXPECT_EQ(moved.fields, cloud.fields);
+  EXPECT_EQ(moved.height, 1u);
+  EXPECT_EQ(moved.width, 3u);
+  EXPECT_EQ(stayed.width, 3u);
+  EXPECT_EQ(moved.row_step, 3u * 32u);
+  EXPECT_EQ(moved.data.size(), 3u * 32u);
+  const PointsXYZI m = to_points(moved, {}).points, s = to_points(stayed, {}).points;
+  EXPECT_FLOAT_EQ(m(0, 0), 1);
+  EXPECT_FLOAT_EQ(m(1, 0), 4);
+  EXPECT_FLOAT_EQ(m(2, 0), 5);
+  EXPECT_FLOAT_EQ(s(0, 0), 0);
+  EXPECT_FLOAT_EQ(s(1, 0), 2);
+  EXPECT_FLOAT_EQ(s(2, 1), 13);
+}
+
+TEST(CloudConversion, LabeledCloudFields) {
+  const auto cloud = make_cloud(kXYZI, 16, 2, 2);
+  const PointsXYZI points = to_points(cloud, {}).points;
+  SegmentationResult result;
+  result.moving = {0, 1, 1, 0};
+  result.probability = {0.1f, 0.9f, 0.8f, 0.2f};
+  result.instance = {0, 2, 1, 0};
+  const auto out = labeled_cloud(cloud.header, cloud.width, cloud.height, points, result);
+  EXPECT_EQ(out.header.frame_id, "lidar");
+  EXPECT_EQ(out.width, 2u);
+  EXPECT_EQ(out.height, 2u);
+  EXPECT_EQ(out.row_step, 2 * out.point_step);
+  EXPECT_TRUE(out.is_dense);
+  std::vector<std::string> names;
+  for (const auto& f : out.fields) names.push_back(f.name);
+  EXPECT_EQ(names, (std::vector<std::string>{"x", "y", "z", "intensity", "moving_prob", "instance", "label"}));
+  // Readable by the input conversion, and every field at its place.
+  expect_points(to_points(out, {"intensity", 1.0f}).points, 4, true);
+  for (std::size_t k = 0; k < 4; ++k) {
+    const std::uint8_t* p = out.data.data() + k * out.point_step;
+    float prob;
+    std::int32_t instance;
+    std::memcpy(&prob, p + out.fields[4].offset, 4);
+    std::memcpy(&instance, p + out.fields[5].offset, 4);
+    EXPECT_FLOAT_EQ(prob, result.probability[k]);
+    EXPECT_EQ(instance, result.instance[k]);
+    EXPECT_EQ(p[out.fields[6].offset], result.moving[k] ? kLabelMoving : kLabelStatic);
+  }
+  EXPECT_EQ(out.fields[4].datatype, PointField::FLOAT32);
+  EXPECT_EQ(out.fields[5].datatype, PointField::INT32);
+  EXPECT_EQ(out.fields[6].datatype, PointField::UINT8);
+}
+
+}  // namespace
+}  // namespace insmos::ros1

@@ -1,0 +1,138 @@
+#include "params.hpp"
+
+#include <string>
+
+#include <gtest/gtest.h>
+
+namespace insmos::ros1 {
+namespace {
+
+const std::string kDefaultModel = "/share/insmos/models/default.json";
+
+XmlRpc::XmlRpcValue empty_namespace() {
+  XmlRpc::XmlRpcValue params;
+  params.begin();  // makes it an empty struct, as getParam returns for a namespace
+  return params;
+}
+
+// The ParameterError message of read_settings, or "" when it accepted the parameters.
+std::string error_of(const XmlRpc::XmlRpcValue& params) {
+  try {
+    read_settings(params, kDefaultModel);
+  } catch (const ParameterError& e) {
+    return e.what();
+  }
+  return "";
+}
+
+TEST(Params, DefaultsWithoutParameters) {
+  for (const XmlRpc::XmlRpcValue& params : {XmlRpc::XmlRpcValue(), empty_namespace()}) {
+    const Settings s = read_settings(params, kDefaultModel);
+    EXPECT_EQ(s.segmenter.model_path, kDefaultModel);
+    EXPECT_FALSE(s.segmenter.n_scans.has_value());  // the model's
+    EXPECT_EQ(s.segmenter.num_threads, 2);
+    EXPECT_TRUE(s.segmenter.refine);
+    EXPECT_FALSE(s.segmenter.refinement.has_value());
+    EXPECT_TRUE(s.refinement.empty());
+    EXPECT_EQ(s.node.odom_frame, "odom");
+    EXPECT_EQ(s.node.intensity_field, "intensity");
+    EXPECT_FLOAT_EQ(s.node.intensity_scale, 1.0f);
+    EXPECT_DOUBLE_EQ(s.node.tf_timeout, 0.5);
+    EXPECT_EQ(s.node.queue_size, 5);
+    EXPECT_TRUE(s.unknown.empty());
+  }
+}
+
+TEST(Params, EveryParameterIsRead) {
+  XmlRpc::XmlRpcValue p;
+  p["model"] = std::string("/tmp/m.json");
+  p["n_scans"] = 6;
+  p["num_threads"] = 1;
+  p["refine"] = false;
+  p["odom_frame"] = std::string("/map");
+  p["intensity_field"] = std::string("reflectivity");
+  p["intensity_scale"] = 1;  // an int where a double is expected is fine (YAML "1")
+  p["tf_timeout"] = 0.25;
+  p["queue_size"] = 3;
+  p["diagnostic_period"] = 0.2;
+  p["alpha0"] = 0.7;
+  p["theta0"] = 4;
+  p["match_size"] = 0.5;
+  p["use_sim_time"] = true;  // someone else's: not reported as unknown
+  p["alhpa1"] = 0.1;         // a typo: reported
+  const Settings s = read_settings(p, kDefaultModel);
+  EXPECT_EQ(s.segmenter.model_path, "/tmp/m.json");
+  EXPECT_EQ(s.segmenter.n_scans, 6);
+  EXPECT_EQ(s.segmenter.num_threads, 1);
+  EXPECT_FALSE(s.segmenter.refine);
+  EXPECT_EQ(s.node.odom_frame, "map");  // tf2 frame ids have no leading slash
+  EXPECT_EQ(s.node.intensity_field, "reflectivity");
+  EXPECT_FLOAT_EQ(s.node.intensity_scale, 1.0f);
+  EXPECT_DOUBLE_EQ(s.node.tf_timeout, 0.25);
+  EXPECT_EQ(s.node.queue_size, 3);
+  EXPECT_DOUBLE_EQ(s.node.diagnostic_period, 0.2);
+  EXPECT_EQ(s.unknown, std::vector<std::string>{"alhpa1"});
+
+  RefinementConfig model;
+  model.alpha1 = 0.35;
+  model.theta0 = 8;
+  const RefinementConfig r = s.refinement.applied_to(model);
+  EXPECT_DOUBLE_EQ(r.alpha0, 0.7);
+  EXPECT_DOUBLE_EQ(r.alpha1, 0.35);  // not given: the model's
+  EXPECT_EQ(r.theta0, 4);
+  EXPECT_DOUBLE_EQ(r.match_size, 0.5);
+  EXPECT_EQ(r.theta1, model.theta1);
+}
+
+TEST(Params, BadValuesNameTheParameter) {
+  struct Case {
+    const char* name;
+    XmlRpc::XmlRpcValue value;
+    const char* words;
+  };
+  const Case cases[] = {
+      {"alpha0", XmlRpc::XmlRpcValue(1.5), "in [0, 1]"},
+      {"alpha1", XmlRpc::XmlRpcValue(std::string("high")), "expected a number"},
+      {"beta1", XmlRpc::XmlRpcValue(2.5), "expected an integer"},
+      {"theta1", XmlRpc::XmlRpcValue(-1), "in [0, 1000]"},
+      {"match_xy", XmlRpc::XmlRpcValue(-0.1), "in [0, 100]"},
+      {"n_scans", XmlRpc::XmlRpcValue(0), "in [1, 100]"},
+      {"num_threads", XmlRpc::XmlRpcValue(0), "in [1, 256]"},
+      {"refine", XmlRpc::XmlRpcValue(1), "true or false"},
+      {"tf_timeout", XmlRpc::XmlRpcValue(0.0), "> 0"},
+      {"intensity_scale", XmlRpc::XmlRpcValue(-2.0), "> 0"},
+      {"queue_size", XmlRpc::XmlRpcValue(0), "in [1, 1000]"},
+      {"odom_frame", XmlRpc::XmlRpcValue(std::string("")), "frame id"},
+      {"model", XmlRpc::XmlRpcValue(3), "expected a string"},
+      {"diagnostic_period", XmlRpc::XmlRpcValue(0), "> 0"},
+  };
+  for (const Case& c : cases) {
+    XmlRpc::XmlRpcValue p;
+    p[c.name] = c.value;
+    const std::string error = error_of(p);
+    EXPECT_EQ(error.rfind(std::string("~") + c.name + ":", 0), 0u) << c.name << ": " << error;
+    EXPECT_NE(error.find(c.words), std::string::npos) << c.name << ": " << error;
+  }
+}
+
+TEST(Params, NoModelAnywhere) {
+  const std::string error = [] {
+    try {
+      read_settings(XmlRpc::XmlRpcValue(), "");
+    } catch (const ParameterError& e) {
+      return std::string(e.what());
+    }
+    return std::string();
+  }();
+  EXPECT_EQ(error.rfind("~model:", 0), 0u) << error;
+}
+
+TEST(Params, ValidateChecksTheResolvedThresholds) {
+  RefinementConfig r;
+  EXPECT_NO_THROW(validate(r));
+  r.beta0 = 2;  // e.g. an odd model default
+  EXPECT_THROW(validate(r), ParameterError);
+}
+
+}  // namespace
+}  // namespace insmos::ros1
