@@ -37,8 +37,10 @@ struct ConvWeight {
 /// What happens after the sum over taps and the bias.
 struct Epilogue {
   bool relu = false;
-  /// Added after the bias and before the ReLU; n_out × c_out (e.g. a BasicBlock's shortcut).
+  /// Added after the bias and before the ReLU (a BasicBlock's shortcut), or after the ReLU when
+  /// residual_after_relu (the fusion UR block's M + R); n_out × c_out, in row order.
   const FeatureMatrix* residual = nullptr;
+  bool residual_after_relu = false;
 };
 
 /// Implementations of apply_kernel_map (docs/KERNELS.md compares them).

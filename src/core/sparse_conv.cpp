@@ -110,6 +110,7 @@ struct TileJob {
   const float* bias = nullptr;
   const float* residual = nullptr;  // n_out × co
   bool relu = false;
+  bool residual_after_relu = false;
   float* out = nullptr;  // n_out × co
   const KernelPair* pairs = nullptr;
   const int64_t* tile_begin = nullptr;  // null: identity pairs (linear)
@@ -131,11 +132,13 @@ INSMOS_INLINE void epilogue(const TileJob& j, int64_t r0, int64_t nr, const floa
     const int64_t pos = r0 + r;
     float* o = j.out + (j.out_rows ? j.out_rows[pos] : pos) * co;
     const float* res = j.residual ? j.residual + (j.res_rows ? j.res_rows[pos] : pos) * co : nullptr;
+    const bool res_first = res && !j.residual_after_relu;
     for (int c = 0; c < co; c += L) {
       V v = simd::vload<V>(a + c);
       if (j.bias) v += simd::vload<V>(j.bias + c);
-      if (res) v += simd::vload<V>(res + c);
+      if (res_first) v += simd::vload<V>(res + c);
       if (j.relu) v = v > zero ? v : zero;
+      if (res && !res_first) v += simd::vload<V>(res + c);
       simd::vstore<V>(o + c, v);
     }
   }
@@ -239,11 +242,13 @@ void epilogue_rows(const float* acc, int64_t r0, int64_t nr, const TileJob& j) {
     const int64_t pos = r0 + r;
     float* o = j.out + (j.out_rows ? j.out_rows[pos] : pos) * co;
     const float* res = j.residual ? j.residual + (j.res_rows ? j.res_rows[pos] : pos) * co : nullptr;
+    const bool res_first = res && !j.residual_after_relu;
     for (int c = 0; c < co; ++c) {
       float v = a[c];
       if (j.bias) v += j.bias[c];
-      if (res) v += res[c];
+      if (res_first) v += res[c];
       if (j.relu) v = v > 0.0f ? v : 0.0f;
+      if (res && !res_first) v += res[c];
       o[c] = v;
     }
   }
@@ -348,7 +353,7 @@ void permute_rows(const float* in, int cols, const std::vector<int32_t>& order, 
 /// map.out_order.
 void run_map(const KernelMap& map, const float* in_pos, const ConvWeight& w, const float* residual,
              const int32_t* res_rows, bool relu, float* out, const int32_t* out_rows, ThreadPool* pool,
-             ConvAlgorithm algo) {
+             ConvAlgorithm algo, bool residual_after_relu = false) {
   if (map.n_out == 0) return;
   TileJob job;
   job.in = in_pos;
@@ -359,6 +364,7 @@ void run_map(const KernelMap& map, const float* in_pos, const ConvWeight& w, con
   job.residual = residual;
   job.res_rows = res_rows;
   job.relu = relu;
+  job.residual_after_relu = residual_after_relu;
   job.out = out;
   job.out_rows = out_rows;
   job.pairs = map.pairs.data();
@@ -401,7 +407,7 @@ void apply_kernel_map(const KernelMap& map, const FeatureMatrix& in, const ConvW
   if (scratch.size() < static_cast<size_t>(in.size())) scratch.resize(static_cast<size_t>(in.size()));
   permute_rows(in.data(), w.c_in, *map.in_order, scratch.data(), pool);
   run_map(map, scratch.data(), w, epi.residual ? epi.residual->data() : nullptr, map.out_order->data(), epi.relu,
-          out.data(), map.out_order->data(), pool, algo);
+          out.data(), map.out_order->data(), pool, algo, epi.residual_after_relu);
 }
 
 FeatureMatrix apply_kernel_map(const KernelMap& map, const FeatureMatrix& in, const ConvWeight& w, const Epilogue& epi,
@@ -428,6 +434,7 @@ FeatureMatrix linear(const FeatureMatrix& in, const ConvWeight& w, const Epilogu
   job.bias = w.has_bias() ? w.bias.data() : nullptr;
   job.residual = epi.residual ? epi.residual->data() : nullptr;
   job.relu = epi.relu;
+  job.residual_after_relu = epi.residual_after_relu;
   job.out = out.data();
   job.tile_begin = nullptr;  // identity pairs
   job.K = 1;

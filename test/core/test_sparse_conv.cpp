@@ -530,6 +530,30 @@ TEST(SparseRandom, LinearMatchesNaiveAndFusesResidualAndRelu) {
   }
 }
 
+TEST(SparseRandom, ResidualAfterReluIsTheUrBlockSum) {
+  // fusion: y = relu(subm(X)) + R
+  CoordinateManager m;
+  const auto coords = random_sites(3, 600, 6, {2, 2, 2, 1}, std::nullopt, 71);
+  const int64_t n = coords.size() / 3;
+  const SparseTensor x = SparseTensor::from_coords(m, 3, coords, random_feats(n, 12, 72), {2, 2, 2, 1});
+  const Kernel k = Kernel::cube(3, 3);
+  for (int co : {8, 5}) {  // tiles and the Eigen path
+    const ConvWeight w = random_weight(27, 12, co, 73);
+    const FeatureMatrix r = random_feats(n, co, 74);
+    Epilogue e{true, &r};
+    e.residual_after_relu = true;
+    const SparseTensor y = subm_conv(x, k, w, e);
+    NaiveResult ref = naive_conv(coords, x.feats, 3, naive_taps(3, k.size, k.pad), {2, 2, 2, 1}, coords, w, +1);
+    for (size_t i = 0; i < ref.value.size(); ++i) {
+      ref.value[i] = std::max(ref.value[i], 0.0) + r.data()[i];
+      ref.abs_sum[i] += std::abs(r.data()[i]);
+    }
+    expect_close(y.feats, ref, false, "relu(conv) + residual, c_out " + std::to_string(co));
+    const SparseTensor z = linear(x, random_weight(1, 12, co, 75), e);
+    EXPECT_EQ(z.size(), n);
+  }
+}
+
 TEST(SparseRandom, BasicBlockIsReluOfConv2PlusShortcut) {
   ThreadPool pool(2);
   CoordinateManager m(&pool);
