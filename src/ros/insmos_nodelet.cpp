@@ -92,6 +92,7 @@ void InsMOSNodelet::load_model() {
     const RefinementConfig refinement = settings_.refinement.applied_to(segmenter_->refinement());
     ros1::validate(refinement);
     segmenter_->set_refinement(refinement);
+    refinement_in_use_ = refinement;
   } catch (const ros1::ParameterError& e) {
     NODELET_FATAL("bad parameter %s (with the model's defaults from %s)", e.what(), path.c_str());
     throw;
@@ -134,6 +135,14 @@ void InsMOSNodelet::start_ros_io() {
   diagnostics_->setHardwareID("insmos");
   diagnostics_->add("InsMOS", [this](diagnostic_updater::DiagnosticStatusWrapper& status) {
     stats_.report(status);
+    status.add("model", segmenter_->model_info().path);
+    status.add("refine", settings_.segmenter.refine);
+    std::lock_guard<std::mutex> lock(refinement_mutex_);
+    const RefinementConfig& r = refinement_in_use_;
+    status.addf("refinement alpha0 alpha1 beta0 beta1 theta0 theta1", "%g %g %g %d %d %d", r.alpha0, r.alpha1,
+                r.beta0, r.beta1, r.theta0, r.theta1);
+    status.addf("refinement z_lift match_xy match_z match_size", "%g %g %g %g", r.z_lift, r.match_xy,
+                r.match_z, r.match_size);
   });
   // Wall time: under use_sim_time a paused bag must not silence the diagnostics.
   diagnostics_timer_ = nh.createWallTimer(ros::WallDuration(options.diagnostic_period),
@@ -273,6 +282,7 @@ void InsMOSNodelet::process(const Job& job) {
     std::lock_guard<std::mutex> lock(refinement_mutex_);
     if (new_refinement_) {
       segmenter_->set_refinement(*new_refinement_);
+      refinement_in_use_ = *new_refinement_;
       new_refinement_.reset();
     }
   }

@@ -100,6 +100,7 @@ class InsMOSNodelet : public nodelet::Nodelet {
   std::unique_ptr<dynamic_reconfigure::Server<InsMOSConfig>> reconfigure_;
   std::mutex refinement_mutex_;
   std::optional<RefinementConfig> new_refinement_;  // applied by the processing thread
+  RefinementConfig refinement_in_use_;              // for the diagnostics
 
   std::mutex jobs_mutex_;
   std::condition_variable jobs_changed_;

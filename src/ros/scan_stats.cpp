@@ -9,7 +9,7 @@ constexpr const char* kLatencyNames[] = {
     "tf wait", "queue wait", "convert", "core window", "core motion_net", "core detector",
     "core fusion", "core refinement", "core total", "publish", "end to end"};
 
-std::array<double, 11> latency_values(const ScanLatency& l) {
+std::array<double, std::size(kLatencyNames)> latency_values(const ScanLatency& l) {
   return {l.tf_wait, l.queue, l.convert, l.core.window, l.core.motion_net, l.core.detector,
           l.core.fusion, l.core.refinement, l.core.total, l.publish, l.end_to_end};
 }
@@ -58,6 +58,8 @@ void ScanStats::answered(const ScanLatency& latency, const ScanSummary& summary)
   history_resets_ += summary.history_reset;
   const auto values = latency_values(latency);
   for (std::size_t k = 0; k < kLatencies; ++k) latency_[k].add(values[k]);
+  core_total_.add(latency.core.total);
+  end_to_end_.add(latency.end_to_end);
   last_ = summary;
   last_end_to_end_ = latency.end_to_end;
 }
@@ -94,6 +96,8 @@ void ScanStats::report(diagnostic_updater::DiagnosticStatusWrapper& status) {
     status.addf(std::string("latency ") + kLatencyNames[k] + " (ms, mean/max)", "%.2f / %.2f",
                 latency_[k].mean(), latency_[k].max);
   }
+  status.addf("latency core total since start (ms, mean/max)", "%.2f / %.2f", core_total_.mean(), core_total_.max);
+  status.addf("latency end to end since start (ms, mean/max)", "%.2f / %.2f", end_to_end_.mean(), end_to_end_.max);
   status.add("last scan points", last_.points);
   status.add("last scan invalid points", last_.invalid_points);
   status.add("last scan moving points", last_.moving_points);

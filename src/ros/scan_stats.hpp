@@ -82,6 +82,8 @@ class ScanStats {
   // Since the previous report.
   std::uint64_t period_received_ = 0, period_answered_ = 0, period_dropped_ = 0;
   std::array<Accumulator, kLatencies> latency_{};
+  // Since the start, for the two latencies that matter most to a user.
+  Accumulator core_total_, end_to_end_;
   std::chrono::steady_clock::time_point period_start_;
   ScanSummary last_;
   double last_end_to_end_ = 0;

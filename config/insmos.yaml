@@ -1,0 +1,26 @@
+# Default private parameters of the insmos nodelet / insmos_node (docs/ROS.md has them all).
+# launch/insmos.launch loads this file; pass params:=your.yaml to use another.
+
+# model: ""                 # NAME.json (NAME.safetensors beside it); unset: the package's models/default.json
+# n_scans: 10               # window length; unset: the model's
+odom_frame: odom            # fixed frame; the node waits for tf odom_frame -> cloud frame at each stamp
+intensity_field: intensity  # cloud field used as intensity (reflectivity, remission, ...); "" = none (0)
+intensity_scale: 1.0        # intensity = field value * scale (the model expects KITTI's 0..1 remission)
+num_threads: 2              # threads of the core; results do not depend on it
+refine: true                # instance-based refinement (paper Alg. 1)
+tf_timeout: 0.5             # s (wall clock) a scan may wait for its tf before it is dropped
+queue_size: 5               # scans waiting for tf, and scans waiting for the core (oldest dropped first)
+diagnostic_period: 1.0      # s between /diagnostics
+
+# Refinement thresholds: unset, the model's own defaults are used (DESIGN §5 values below).
+# They can also be changed at run time with dynamic_reconfigure (rqt_reconfigure, dynparam).
+# alpha0: 0.6
+# alpha1: 0.3
+# beta0: 1.0e-5
+# beta1: 5
+# theta0: 5
+# theta1: 3
+# z_lift: 0.03
+# match_xy: 1.0
+# match_z: 0.5
+# match_size: 0.3
