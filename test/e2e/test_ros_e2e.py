@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import HERE, INSTALL, REPO, ROS_PYTHON, kitti_to_bag
+from e2e_harness import HERE, INSTALL, REPO, ROS_PYTHON, kitti_to_bag
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -245,7 +245,7 @@ def test_demo_launch_plays_the_bag(ros, ros_env, sim_data):
     assert int(d["scans answered"]) >= 1
 
 
-def test_launch_and_rviz_files_are_valid(ros_env):
+def test_launch_and_rviz_files_are_valid(ros_env, tmp_path):
     """The launch files parse and name existing args; the rviz config is YAML with our topics."""
     import yaml
 
@@ -257,12 +257,13 @@ def test_launch_and_rviz_files_are_valid(ros_env):
                 ("insmos.launch", "standalone:=true"): {"/insmos"},
                 ("insmos.launch", "external_manager:=true"): {"/insmos"},
                 ("demo.launch", "bag:=/x.bag", "rviz:=true"): {"/insmos_manager", "/insmos", "/player", "/rviz"}}
+    env = dict(ros_env, ROS_HOME=str(tmp_path))  # roslaunch and rospack write there
     for args, nodes in expected.items():
-        out = subprocess.run(["roslaunch", "--nodes", "insmos", *args], env=ros_env, capture_output=True, text=True)
+        out = subprocess.run(["roslaunch", "--nodes", "insmos", *args], env=env, capture_output=True, text=True)
         assert out.returncode == 0, f"roslaunch {' '.join(args)}: {out.stderr}"
         assert set(out.stdout.split()) == nodes, (args, out.stdout)
     node_type = subprocess.run(["roslaunch", "--find-node=/insmos", "insmos", "insmos.launch", "standalone:=true"],
-                               env=ros_env, capture_output=True, text=True)
+                               env=env, capture_output=True, text=True)
     assert node_type.returncode == 0, node_type.stderr
     rviz = yaml.safe_load((REPO / "config" / "insmos.rviz").read_text())
     topics = {d.get("Topic") or d.get("Marker Topic") for d in rviz["Visualization Manager"]["Displays"]}
