@@ -9,7 +9,7 @@ intensity_scale: 1.0        # intensity = field value * scale (the model expects
 num_threads: 2              # threads of the core; results do not depend on it
 refine: true                # instance-based refinement (paper Alg. 1)
 tf_timeout: 0.5             # s (wall clock) a scan may wait for its tf before it is dropped
-queue_size: 5               # scans waiting for tf, and scans waiting for the core (oldest dropped first)
+queue_size: 5               # scans waiting for the core, oldest dropped first (for tf: max(queue_size, 10))
 diagnostic_period: 1.0      # s between /diagnostics
 
 # Refinement thresholds: unset, the model's own defaults are used (DESIGN §5 values below).

@@ -121,7 +121,11 @@ void InsMOSNodelet::start_ros_io() {
   ros::NodeHandle& nh = getNodeHandle();
   ros::NodeHandle& pnh = getPrivateNodeHandle();
   const ros1::NodeOptions& options = settings_.node;
-  const auto queue = static_cast<std::uint32_t>(options.queue_size);
+  // ~queue_size bounds the scans waiting for the core. Scans waiting for tf (and the clouds in
+  // roscpp's subscriber queue, whose drops nobody could count) get at least 10 places: a scan
+  // that timed out stays inside the MessageFilter until pushed out, and must not push out a
+  // scan that is still within its tf_timeout.
+  const std::uint32_t waiting_capacity = std::max<std::uint32_t>(options.queue_size, 10);
 
   moving_points_pub_ = pnh.advertise<sensor_msgs::PointCloud2>("moving_points", 2);
   static_points_pub_ = pnh.advertise<sensor_msgs::PointCloud2>("static_points", 2);
@@ -151,7 +155,7 @@ void InsMOSNodelet::start_ros_io() {
   tf_buffer_ = std::make_unique<tf2_ros::Buffer>();
   tf_listener_ = std::make_unique<tf2_ros::TransformListener>(*tf_buffer_, nh);
   tf_filter_ = std::make_unique<tf2_ros::MessageFilter<sensor_msgs::PointCloud2>>(
-      *tf_buffer_, options.odom_frame, queue, nh);
+      *tf_buffer_, options.odom_frame, waiting_capacity, nh);
   tf_filter_->registerCallback(&InsMOSNodelet::on_tf_ready, this);
   tf_filter_->registerFailureCallback(
       [this](const CloudConstPtr& cloud, tf2_ros::filter_failure_reasons::FilterFailureReason reason) {
@@ -162,9 +166,7 @@ void InsMOSNodelet::start_ros_io() {
       nh.createWallTimer(ros::WallDuration(check_period), &InsMOSNodelet::check_tf_timeouts, this);
 
   // The subscriber feeds on_cloud, which counts the scan and then hands it to the tf filter.
-  // Its own queue is generous: the callbacks are quick, and a cloud roscpp drops from this queue
-  // would be dropped uncounted.
-  cloud_sub_.subscribe(nh, "points", std::max<std::uint32_t>(queue, 10));
+  cloud_sub_.subscribe(nh, "points", waiting_capacity);
   cloud_sub_.registerCallback(&InsMOSNodelet::on_cloud, this);
   NODELET_INFO("listening on %s, waiting for tf %s -> cloud frame (timeout %.2f s)",
                nh.resolveName("points").c_str(), options.odom_frame.c_str(), options.tf_timeout);
@@ -220,8 +222,8 @@ void InsMOSNodelet::on_tf_failure(const CloudConstPtr& cloud,
       break;
     default:
       drop(ros1::DropReason::TfUnavailable, *cloud,
-           "tf2_ros::MessageFilter gave up (its queue of ~queue_size scans waiting for tf was full, "
-           "or the transform failed)");
+           "tf2_ros::MessageFilter gave up (too many scans were waiting for tf, or the transform "
+           "failed)");
   }
 }
 

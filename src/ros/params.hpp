@@ -26,7 +26,7 @@ struct NodeOptions {
   std::string intensity_field = "intensity"; // cloud field read as intensity; "" = none (0)
   float intensity_scale = 1.0f;              // intensity = field value * scale
   double tf_timeout = 0.5;                   // s (wall) a scan may wait for its tf
-  int queue_size = 5;                        // scans waiting for tf, and waiting for the core
+  int queue_size = 5;                        // scans waiting for the core (for tf: max(this, 10))
   double diagnostic_period = 1.0;            // s (wall) between diagnostics
 };
 

@@ -11,7 +11,8 @@ is dropped because the machine was busy) and as fast as the node allows; `rosbag
 is exercised by the demo.launch test.
 
 Options change the stream to provoke each kind of failure: --withhold-tf (the scan's /tf is not
-sent), --malformed (the cloud claims to be big-endian), --empty (the cloud has no points).
+sent), --malformed (the cloud claims to be big-endian), --empty (the cloud has no points),
+--burst (scans faster than the node answers them: only the accounting is deterministic).
 """
 import argparse
 import base64
@@ -141,6 +142,8 @@ def main():
     parser.add_argument("--empty", default="", help="scan indices sent without points")
     parser.add_argument("--scan-timeout", type=float, default=120.0)
     parser.add_argument("--connect-timeout", type=float, default=60.0)
+    parser.add_argument("--burst", type=float, default=None, metavar="SECONDS",
+                        help="publish a scan every SECONDS without waiting for the answers")
     parser.add_argument("--watch", type=int, default=None, metavar="N",
                         help="publish nothing; wait until the diagnostics account for N scans")
     args = parser.parse_args()
@@ -151,9 +154,9 @@ def main():
     if args.watch is not None:
         wait(lambda: recorder.diagnostics, args.scan_timeout, "the first /diagnostics of the node")
         return watch(recorder, args)
-    clock_pub = rospy.Publisher("/clock", Clock, queue_size=10)
-    tf_pub = rospy.Publisher("/tf", TFMessage, queue_size=10)
-    cloud_pub = rospy.Publisher(args.points, PointCloud2, queue_size=10)
+    clock_pub = rospy.Publisher("/clock", Clock, queue_size=100)
+    tf_pub = rospy.Publisher("/tf", TFMessage, queue_size=100)
+    cloud_pub = rospy.Publisher(args.points, PointCloud2, queue_size=100)
     wait(lambda: cloud_pub.get_num_connections() > 0 and tf_pub.get_num_connections() > 0 and recorder.connected(),
          args.connect_timeout, f"the node {args.node} to connect (is it running, is the model loading?)")
     wait(lambda: recorder.diagnostics, args.connect_timeout, "the first /diagnostics of the node")
@@ -178,7 +181,10 @@ def main():
             record = {"index": scan, "stamp": stamp.to_nsec(), "points": msg.width * msg.height,
                       "withheld_tf": scan in withhold, "malformed": scan in malformed, "empty": scan in empty}
             t0 = time.monotonic()
-            if scan in withhold or scan in malformed:
+            if args.burst is not None:
+                cloud_pub.publish(msg)  # no waiting: the node's queues decide
+                time.sleep(args.burst)
+            elif scan in withhold or scan in malformed:
                 key = "dropped: tf_timeout" if scan in withhold else "dropped: malformed_cloud"
                 before = recorder.count(key)
                 cloud_pub.publish(msg)
@@ -190,7 +196,8 @@ def main():
                      f"the answer to scan {scan} (stamp {stamp.to_sec():.3f})")
             record["wait_s"] = time.monotonic() - t0
             # By scan, not by stamp: a looped bag repeats the stamps.
-            record["answer"] = recorder.answers.pop(stamp.to_nsec(), None)
+            if args.burst is None:
+                record["answer"] = recorder.answers.pop(stamp.to_nsec(), None)
             scans.append(record)
     elapsed = time.monotonic() - started
     # The counters settle: every scan answered or dropped, nothing pending.
@@ -198,6 +205,9 @@ def main():
          args.scan_timeout, "the diagnostics to account for every scan")
 
     time.sleep(0.5)  # anything published late (for a dropped scan, say) shows up as unexpected
+    if args.burst is not None:
+        for record in scans:
+            record["answer"] = recorder.answers.pop(record["stamp"], None)
     result = {"scans": scans, "unexpected_answers": {str(k): v for k, v in recorder.answers.items()},
               "box_md5": recorder.box_md5, "box_types": recorder.box_types,
               "diagnostics": recorder.diagnostics, "diagnostics_level": recorder.diagnostics_level,

@@ -181,6 +181,21 @@ def test_standalone_tf_gaps_and_malformed_clouds_are_counted(ros, ros_env, sim_d
     assert count(result, "scans pending") == 0
 
 
+def test_burst_faster_than_the_node_is_accounted_for(ros, ros_env, sim_data):
+    """Scans every 20 ms with room for one waiting scan: whatever the core's speed, every scan is
+    answered or dropped as overloaded, and nothing is left pending."""
+    bag = kitti_to_bag(ros_env, sim_data, "plain")
+    start_insmos(ros, sim_data, standalone=True, queue_size=1)
+    result = play(ros, bag, "player", "--burst", "0.02")
+    answered = sum(1 for s in result["scans"] if s["answer"])
+    print(f"burst: {answered} of 12 answered, {count(result, 'dropped: overloaded')} dropped as overloaded")
+    assert not result["unexpected_answers"]
+    assert count(result, "scans received") == 12
+    assert count(result, "scans answered") == answered >= 1
+    assert count(result, "dropped: overloaded") == count(result, "scans dropped") == 12 - answered
+    assert result["scans"][-1]["answer"], "the newest scan is never the one dropped"
+
+
 def test_looped_bag_restarts_the_history(ros, ros_env, sim_data):
     """Stamps jumping back (a looped bag) reset the window and history, no crash, and the second
     lap is answered exactly like the first."""
