@@ -10,8 +10,11 @@ from __future__ import annotations
 
 import array
 import base64
+import hashlib
 import json
+import os
 import subprocess
+import sys
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -285,3 +288,61 @@ def test_launch_and_rviz_files_are_valid(ros_env, tmp_path):
     assert {"/insmos/labeled_points", "/insmos/markers"} <= topics
     params = yaml.safe_load((REPO / "config" / "insmos.yaml").read_text())
     assert isinstance(params, dict) and "odom_frame" in params
+
+
+REAL_SEQUENCE = Path(os.environ.get("INSMOS_SHARED_DATA", REPO.parent / "shared" / "data")) / \
+    "semantickitti_seq00_0-39" / "sequences" / "00"
+
+
+@pytest.mark.skipif(not REAL_SEQUENCE.is_dir(), reason=f"no real SemanticKITTI scans at {REAL_SEQUENCE}")
+def test_kitti_to_bag_on_real_scans(ros_env, tmp_path):
+    """rosrun insmos kitti_to_bag on real KITTI scans: clouds byte for byte, the LiDAR poses of
+    training/insmos_train/data/kitti.py on /tf, stamps from times.txt."""
+    np = pytest.importorskip("numpy")
+    sys.path.insert(0, str(REPO / "training"))
+    from insmos_train.data import kitti
+
+    bag = tmp_path / "real.bag"
+    env = dict(ros_env, ROS_HOME=str(tmp_path))
+    subprocess.run(["rosrun", "insmos", "kitti_to_bag", str(REAL_SEQUENCE), str(bag), "--first", "2", "--last", "4",
+                    "--frame", "velo", "--topic", "/kitti/points", "--start-time", "50"], env=env, check=True,
+                   capture_output=True)
+    dump = subprocess.run([ROS_PYTHON, "-c", BAG_DUMP, str(bag)], env=env, check=True, capture_output=True,
+                          text=True).stdout
+    messages = json.loads(dump)
+    seq = kitti.Sequence(REAL_SEQUENCE)
+    assert [m["topic"] for m in messages] == ["/clock", "/tf", "/kitti/points"] * 3
+    for k, scan in enumerate(range(2, 5)):
+        clock, tf, cloud = messages[3 * k: 3 * k + 3]
+        assert clock["stamp"] == tf["stamp"] == cloud["stamp"] == pytest.approx(50 + seq.time(scan), abs=1e-6)
+        assert tf["frames"] == ["odom", "velo"] and cloud["frame"] == "velo"
+        pose = np.array(tf["matrix"])
+        np.testing.assert_allclose(pose, seq.pose(scan), atol=1e-6)
+        assert cloud["fields"] == ["x", "y", "z", "intensity"] and cloud["point_step"] == 16
+        assert cloud["sha1"] == hashlib.sha1(seq.scan(scan).tobytes()).hexdigest()
+
+
+# Run by Debian's python3 (rosbag): one JSON line per message of the bag.
+BAG_DUMP = r"""
+import hashlib, json, sys
+import rosbag
+out = []
+for topic, msg, _ in rosbag.Bag(sys.argv[1]).read_messages():
+    if topic == "/clock":
+        out.append({"topic": topic, "stamp": msg.clock.to_sec()})
+    elif topic == "/tf":
+        t = msg.transforms[0]
+        q, p = t.transform.rotation, t.transform.translation
+        x, y, z, w = q.x, q.y, q.z, q.w
+        rot = [[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+               [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+               [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
+        matrix = [rot[0] + [p.x], rot[1] + [p.y], rot[2] + [p.z], [0, 0, 0, 1]]
+        out.append({"topic": topic, "stamp": t.header.stamp.to_sec(),
+                    "frames": [t.header.frame_id, t.child_frame_id], "matrix": matrix})
+    else:
+        out.append({"topic": topic, "stamp": msg.header.stamp.to_sec(), "frame": msg.header.frame_id,
+                    "fields": [f.name for f in msg.fields], "point_step": msg.point_step,
+                    "sha1": hashlib.sha1(bytes(msg.data)).hexdigest()})
+print(json.dumps(out))
+"""
