@@ -20,6 +20,15 @@ def _simulate(args) -> int:
     return 0
 
 
+def _dataset(args) -> int:
+    from .recipes import make_dataset
+
+    t0 = time.perf_counter()
+    make_dataset(args.out, args.recipe, args.jobs, args.splits)
+    print(f"dataset {args.recipe} ready under {args.out} ({time.perf_counter() - t0:.0f} s)")
+    return 0
+
+
 def _evaluate(args) -> int:
     from .evaluate import dump_json, evaluate, format_report
 
@@ -69,6 +78,20 @@ def _export(args) -> int:
     return 0
 
 
+def _init(args) -> int:
+    import torch
+
+    from .config import load_config
+    from .export import export_model
+    from .model import InsMOS
+
+    torch.manual_seed(args.seed)
+    model = InsMOS(load_config(args.config, args.set)).eval()
+    json_path, st_path = export_model(model, args.out, dict(note=f"random initial weights, seed {args.seed}"))
+    print(f"exported an untrained {args.config} model to {json_path} and {st_path}")
+    return 0
+
+
 def _macs(args) -> int:
     from .macs import count_macs, format_macs
 
@@ -95,6 +118,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--scenario", default="urban", choices=SCENARIOS)
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(run=_simulate)
+
+    d = sub.add_parser("dataset", help="simulate every sequence of a data recipe (training/val/test splits)")
+    d.add_argument("--out", required=True, help="root; sequences go to OUT/<split>/sequences/<XX>")
+    d.add_argument("--recipe", default="default")
+    d.add_argument("--jobs", type=int, default=1, help="sequences simulated in parallel")
+    d.add_argument("--splits", nargs="*", default=None, help="only these splits")
+    d.set_defaults(run=_dataset)
 
     e = sub.add_parser("evaluate", help="moving IoU (and box AP) of predictions against a sequence's labels")
     e.add_argument("--predictions", required=True, help="folder with predictions/*.label [and boxes/*.txt]")
@@ -136,6 +166,13 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--first", type=int, default=0, help="first scan run before it (refinement history)")
     x.add_argument("--note", default=None, help="free text stored in the model's training info")
     x.set_defaults(run=_export)
+
+    i = sub.add_parser("init", help="export an untrained model (random weights), e.g. for tests")
+    i.add_argument("--config", default="tiny")
+    i.add_argument("--out", required=True, help="NAME.json")
+    i.add_argument("--seed", type=int, default=0)
+    i.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
+    i.set_defaults(run=_init)
 
     m = sub.add_parser("macs", help="multiply-adds per module of a config on a real window")
     m.add_argument("--config", default="lite")

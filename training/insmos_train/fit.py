@@ -65,15 +65,37 @@ class Distributed:
             dist.destroy_process_group()
 
 
-def _loader(dataset, batch_size, shuffle, ctx: Distributed, workers: int, seed: int):
-    sampler = None
-    if ctx.world > 1:
-        sampler = torch.utils.data.distributed.DistributedSampler(dataset, ctx.world, ctx.rank, shuffle=shuffle, seed=seed)
-    generator = torch.Generator().manual_seed(seed)
+class EpochSampler(torch.utils.data.Sampler):
+    """This process's share of an epoch: all samples, or a fresh random subset of ``per_epoch`` of
+    them every epoch (shuffled by (seed, epoch)); process r of W takes every W-th of them."""
+
+    def __init__(self, n: int, shuffle: bool, seed: int, rank: int = 0, world: int = 1, per_epoch: int = 0):
+        self.n, self.shuffle, self.seed, self.rank, self.world = n, shuffle, seed, rank, world
+        self.per_epoch = min(per_epoch, n) if per_epoch > 0 else n
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def _order(self) -> list[int]:
+        if not self.shuffle:
+            return list(range(self.per_epoch))
+        g = torch.Generator().manual_seed(self.seed * 100003 + self.epoch)
+        return torch.randperm(self.n, generator=g)[: self.per_epoch].tolist()
+
+    def __iter__(self):
+        return iter(self._order()[self.rank::self.world])
+
+    def __len__(self) -> int:
+        return len(range(self.rank, self.per_epoch, self.world))
+
+
+def _loader(dataset, batch_size, shuffle, ctx: Distributed, workers: int, seed: int, per_epoch: int = 0):
+    sampler = EpochSampler(len(dataset), shuffle, seed, ctx.rank, ctx.world, per_epoch)
     return torch.utils.data.DataLoader(
-        dataset, batch_size=batch_size, shuffle=shuffle and sampler is None, sampler=sampler,
+        dataset, batch_size=batch_size, sampler=sampler,
         collate_fn=lambda samples: samples, num_workers=workers, worker_init_fn=dataset.worker_init,
-        generator=generator, persistent_workers=workers > 0)
+        persistent_workers=workers > 0)
 
 
 @torch.no_grad()
@@ -118,10 +140,11 @@ def fit(cfg: dict, train_roots, val_roots, out_dir, device="auto", resume=False,
     if ctx.world > 1:
         train_model = torch.nn.parallel.DistributedDataParallel(
             model, device_ids=[ctx.device.index] if ctx.device.type == "cuda" else None)
-    train_set = WindowDataset(train_roots, cfg, train=True, stride=int(tcfg.get("train_stride", 1)))
-    val_set = WindowDataset(val_roots, cfg, train=False, stride=int(tcfg.get("val_stride", 1))) if val_roots else None
-    workers = int(tcfg.get("workers", 0))
-    train_loader = _loader(train_set, int(tcfg["batch_size"]), True, ctx, workers, int(tcfg["seed"]))
+    train_set = WindowDataset(train_roots, cfg, train=True, stride=int(tcfg["train_stride"]))
+    val_set = WindowDataset(val_roots, cfg, train=False, stride=int(tcfg["val_stride"])) if val_roots else None
+    workers = int(tcfg["workers"])
+    train_loader = _loader(train_set, int(tcfg["batch_size"]), True, ctx, workers, int(tcfg["seed"]),
+                           int(tcfg["epoch_windows"]))
     val_loader = _loader(val_set, 1, False, ctx, workers, int(tcfg["seed"])) if val_set else None
     if ctx.main:
         print(f"model {cfg.get('name', '?')}: {count_parameters(model) / 1e6:.2f} M parameters; "
@@ -130,8 +153,7 @@ def fit(cfg: dict, train_roots, val_roots, out_dir, device="auto", resume=False,
     log_path = out_dir / "log.csv"
     step = 0
     for epoch in range(start_epoch, int(tcfg["epochs"])):
-        if ctx.world > 1:
-            train_loader.sampler.set_epoch(epoch)
+        train_loader.sampler.set_epoch(epoch)
         train_model.train()
         sums, count, scans, t0 = {}, 0, 0, time.perf_counter()
         bar = tqdm(train_loader, desc=f"epoch {epoch}", disable=not (progress and ctx.main), unit="batch")

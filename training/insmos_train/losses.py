@@ -2,7 +2,8 @@
 
 ``L = L_motion + L_mos + L_cls + reg_weight * L_reg``:
 * L_motion, L_mos: cross entropy of the MotionNet and final logits over (unlabeled, static,
-  moving) on the labelled points of the current scans (unlabeled points count zero);
+  moving) on the labelled points of the current scans (unlabeled points count zero), the moving
+  class weighted by ``loss.moving_weight`` (1 = the paper's plain cross entropy);
 * L_cls: Gaussian focal loss (alpha 2, beta 4) of the sigmoid heatmaps, over the number of peaks;
 * L_reg: L1 of the 8 box-code channels at the object centres, over the number of objects
   (the paper writes smooth-L1; we use L1 as CenterPoint does).
@@ -73,21 +74,24 @@ def box_regression_loss(codes: torch.Tensor, targets: dict) -> torch.Tensor:
     return F.l1_loss(pred, targets["codes"], reduction="sum") / len(targets["index"])
 
 
-def segmentation_loss(logits: torch.Tensor, mos: torch.Tensor) -> torch.Tensor:
-    """Cross entropy over the 3 classes on labelled points (ignore_index = unlabeled)."""
+def segmentation_loss(logits: torch.Tensor, mos: torch.Tensor, moving_weight: float = 1.0) -> torch.Tensor:
+    """Cross entropy over the 3 classes on labelled points (ignore_index = unlabeled); moving points
+    weigh ``moving_weight`` (1 in the paper; more makes the rare class learn faster)."""
     if (mos != MOS_UNLABELED).sum() == 0:
         return logits.sum() * 0.0
-    return F.cross_entropy(logits.float(), mos, ignore_index=MOS_UNLABELED)
+    weight = torch.tensor([1.0, 1.0, moving_weight], device=logits.device)
+    return F.cross_entropy(logits.float(), mos, weight=weight, ignore_index=MOS_UNLABELED)
 
 
 def total_loss(out: dict, batch: dict, cfg: dict) -> tuple[torch.Tensor, dict]:
     mos = torch.cat(batch["mos"]).to(out["motion_logits"].device)
-    parts = {"motion": segmentation_loss(out["motion_logits"], mos)}
+    w = cfg["loss"]["moving_weight"]
+    parts = {"motion": segmentation_loss(out["motion_logits"], mos, w)}
     if "heatmap" in out:
         targets = detection_targets(batch["boxes"], cfg["detector"], cfg["loss"], out["heatmap"].device)
         parts["cls"] = focal_heatmap_loss(out["heatmap"], targets["heatmap"])
         parts["reg"] = box_regression_loss(out["codes"], targets)
     if "voxel_logits" in out:
-        parts["mos"] = segmentation_loss(out["logits"], mos)
+        parts["mos"] = segmentation_loss(out["logits"], mos, w)
     loss = parts["motion"] + parts.get("mos", 0.0) + parts.get("cls", 0.0) + cfg["loss"]["reg_weight"] * parts.get("reg", 0.0)
     return loss, {k: float(v.detach()) for k, v in parts.items()}

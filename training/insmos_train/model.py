@@ -43,7 +43,10 @@ class InsMOS(nn.Module):
             out["logits"] = motion_logits
             out["detections"] = [empty_detections() for _ in range(batch["batch_size"])]
             return out
-        points7 = torch.cat([batch["points"], motion_logits], dim=1)
+        # With detach_motion the detector sees MotionNet's logits as plain inputs: only L_motion
+        # trains MotionNet (steadier on small training budgets; the paper trains through).
+        motion_input = motion_logits.detach() if self.cfg["detector"]["detach_motion"] else motion_logits
+        points7 = torch.cat([batch["points"], motion_input], dim=1)
         x3d, point_voxel = self.detector.voxelize(points7, batch["point_batch"])
         det = self.detector(x3d, batch["batch_size"])
         detections = self.detector.decode(det["heatmap"], det["codes"])

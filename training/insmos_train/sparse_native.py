@@ -25,14 +25,25 @@ def _cache_dir() -> Path:
     return Path(os.environ.get("INSMOS_CACHE", Path.home() / ".cache" / "insmos")) / "native"
 
 
+def _cpu_flags() -> bytes:
+    """The CPU's feature flags: the library is built for this CPU (-march=native) and keyed by them."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("flags"):
+                return line.encode()
+    except OSError:
+        pass
+    return b""
+
+
 def _compile() -> Path:
     source = SOURCE.read_bytes()
-    tag = hashlib.sha256(source + sys.platform.encode()).hexdigest()[:12]
+    tag = hashlib.sha256(source + sys.platform.encode() + _cpu_flags()).hexdigest()[:12]
     target = _cache_dir() / f"insmos_sparse_{tag}.so"
     if not target.exists():
         target.parent.mkdir(parents=True, exist_ok=True)
         tmp = target.with_suffix(f".{os.getpid()}.tmp")
-        cmd = ["g++", "-O3", "-std=c++17", "-fopenmp", "-shared", "-fPIC", str(SOURCE), "-o", str(tmp)]
+        cmd = ["g++", "-O3", "-march=native", "-std=c++17", "-fopenmp", "-shared", "-fPIC", str(SOURCE), "-o", str(tmp)]
         subprocess.run(cmd, check=True, capture_output=True, text=True)
         tmp.replace(target)
     return target

@@ -1,0 +1,99 @@
+// The one entry point of the core: scan + pose + stamp in, per-point moving labels and boxes out.
+// Mirrors training/insmos_train/segmenter.py (window -> network -> refinement). ROS-free.
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include <Eigen/Geometry>
+
+#include "insmos/kitti_io.hpp"  // PointsXYZI, Box
+
+namespace insmos {
+
+/// Thresholds of the instance-based refinement (paper Alg. 1, DESIGN §5).
+struct RefinementConfig {
+  double alpha0 = 0.6;     // share of moving points that makes a box move
+  double alpha1 = 0.3;     // share of moving points that counts a car as moving (scene dynamics)
+  double beta0 = 1e-5;     // moving probability a car's points need in a highly dynamic scene
+  int beta1 = 5;           // more moving cars than this: the scene is highly dynamic
+  int theta0 = 5;          // past scans whose boxes are matched
+  int theta1 = 3;          // more matches with moving boxes than this: the box moves
+  double z_lift = 0.03;    // boxes are lifted this much (m) before taking their points
+  double match_xy = 1.0;   // |dx|, |dy| below this (m) for a match
+  double match_z = 0.5;    // |dz| below this (m)
+  double match_size = 0.3; // every size differs by less than this (m)
+};
+
+/// What the loaded model is (from NAME.json).
+struct ModelInfo {
+  std::string path;                       // the .json
+  std::string name;                       // config name ("lite", "paper", ...)
+  int n_scans = 10;                       // window length N the model was trained with
+  double delta_t = 0.1;                   // seconds between window scans
+  double max_range = 150.0;               // points farther from their sensor are not used (m)
+  std::vector<std::string> class_names;   // detection classes, index = Box::cls
+  RefinementConfig refinement;            // the model's refinement defaults
+};
+
+struct SegmenterConfig {
+  std::string model_path;                 // NAME.json; NAME.safetensors beside it
+  int num_threads = 2;                    // results do not depend on it
+  bool refine = true;                     // run the instance-based refinement
+  std::optional<int> n_scans;             // override the model's window length
+  std::optional<RefinementConfig> refinement;  // override the model's thresholds
+};
+
+/// Milliseconds spent per stage of one scan.
+struct StageTimings {
+  double window = 0;      // validity filter, alignment, 4D voxels
+  double motion_net = 0;
+  double detector = 0;    // voxelisation, encoder, BEV backbone, head, decoding + NMS
+  double fusion = 0;
+  double refinement = 0;
+  double total = 0;
+};
+
+struct SegmentationResult {
+  std::vector<std::uint8_t> moving;       // per input point, final label (1 = moving)
+  std::vector<float> probability;         // per input point, network moving probability (0 if unused)
+  std::vector<std::int32_t> instance;     // per input point, 1 + index into boxes, 0 = none
+  std::vector<std::uint8_t> valid;        // per input point, 1 if it entered the network
+  std::vector<Box> boxes;                 // detected boxes (sensor frame) with their moving state
+  std::size_t invalid_points = 0;         // NaN/Inf or beyond max_range: answered static
+  bool history_reset = false;             // the stamp went backwards: the window restarted
+  int window_scans = 0;                   // scans in this window (N, fewer after a start/reset)
+  StageTimings timings;
+};
+
+class Segmenter {
+ public:
+  /// Loads the model; throws std::runtime_error (a ModelError) naming the file/tensor/field.
+  explicit Segmenter(const SegmenterConfig& config);
+  ~Segmenter();
+  Segmenter(const Segmenter&) = delete;
+  Segmenter& operator=(const Segmenter&) = delete;
+
+  /// One scan in the sensor frame, the sensor pose in a fixed odometry frame, its stamp (s).
+  /// Every point is answered. A stamp that does not increase resets the window and the history.
+  SegmentationResult process(const PointsXYZI& points, const Eigen::Isometry3d& pose, double stamp);
+
+  /// Forget the window and the refinement history.
+  void reset();
+
+  /// New refinement thresholds from the next scan on (e.g. from dynamic_reconfigure).
+  void set_refinement(const RefinementConfig& refinement);
+  const RefinementConfig& refinement() const;
+
+  const ModelInfo& model_info() const;
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace insmos

@@ -1,0 +1,67 @@
+"""Data recipes: the simulated sequences the default model is trained, validated and tested on.
+
+``train.py dataset --out ROOT --recipe default`` writes ROOT/<split>/sequences/<XX> for every entry;
+sequences already complete (same parameters) are kept, so the command is idempotent and resumable.
+"""
+from __future__ import annotations
+
+import json
+import multiprocessing
+import time
+from pathlib import Path
+
+# split -> [(sequence, scenario, seed, scans, sensor)]
+RECIPES = {
+    "default": {
+        "train": [("00", "urban", 11, 250, "hdl64"), ("01", "urban", 12, 250, "hdl64"),
+                  ("02", "urban", 13, 250, "hdl64"), ("03", "highway", 14, 250, "hdl64"),
+                  ("04", "highway", 15, 250, "hdl64"), ("05", "parking", 16, 250, "hdl64"),
+                  ("06", "parking", 17, 250, "hdl64"), ("07", "intersection", 18, 250, "hdl64")],
+        "val": [("08", "urban", 21, 150, "hdl64"), ("09", "intersection", 22, 150, "hdl64")],
+        "test": [("10", "urban", 31, 150, "hdl64"), ("11", "highway", 32, 150, "hdl64"),
+                 ("12", "parking", 33, 150, "hdl64"), ("13", "intersection", 34, 150, "hdl64")],
+        "generalization": [("20", "urban", 41, 100, "vlp32"), ("21", "highway", 42, 100, "vlp32"),
+                           ("22", "urban", 43, 100, "os128"), ("23", "highway", 44, 100, "os128")],
+    },
+    # a few short sequences for tests and demos
+    "smoke": {
+        "train": [("00", "urban", 1, 30, "vlp16"), ("01", "highway", 2, 30, "vlp16")],
+        "val": [("08", "urban", 3, 20, "vlp16")],
+        "test": [("10", "parking", 4, 20, "vlp16")],
+    },
+}
+
+
+def _make(job) -> str:
+    from .data.simulate import simulate_sequence
+
+    root, split, (seq, scenario, seed, scans, sensor) = job
+    params = dict(sequence=seq, scenario=scenario, seed=seed, scans=scans, sensor=sensor)
+    seq_dir = Path(root) / split / "sequences" / seq
+    marker = seq_dir / "simulated.json"
+    if marker.exists() and json.loads(marker.read_text()).get("params") == params:
+        return f"{split}/{seq}: kept"
+    t0 = time.perf_counter()
+    simulate_sequence(Path(root) / split, sequence=seq, scans=scans, seed=seed, sensor=sensor, scenario=scenario,
+                      progress=False)
+    marker.write_text(json.dumps(dict(params=params, seconds=round(time.perf_counter() - t0, 1))) + "\n")
+    return f"{split}/{seq}: {scans} {sensor} {scenario} scans (seed {seed}) in {time.perf_counter() - t0:.0f} s"
+
+
+def make_dataset(root, recipe: str = "default", jobs: int = 1, splits=None) -> list[str]:
+    if recipe not in RECIPES:
+        raise ValueError(f"unknown recipe {recipe!r} (known: {', '.join(RECIPES)})")
+    work = [(str(root), split, entry) for split, entries in RECIPES[recipe].items()
+            if splits is None or split in splits for entry in entries]
+    if jobs > 1:
+        with multiprocessing.get_context("fork").Pool(jobs) as pool:
+            done = []
+            for line in pool.imap_unordered(_make, work):
+                print(line, flush=True)
+                done.append(line)
+            return done
+    done = []
+    for job in work:
+        done.append(_make(job))
+        print(done[-1], flush=True)
+    return done

@@ -1,0 +1,118 @@
+"""Instance-based refinement (paper Alg. 1, DESIGN §5), rule by rule."""
+import numpy as np
+
+from insmos_train.data.boxes import CAR, PEDESTRIAN
+from insmos_train.refinement import DEFAULTS, Refiner, refine
+
+CFG = dict(DEFAULTS)
+
+
+def cluster(centre, n=40, seed=0):
+    rng = np.random.default_rng(seed)
+    return rng.uniform(-0.5, 0.5, (n, 3)) * [3.6, 1.6, 1.2] + centre
+
+
+def box_at(centre, size=(4.0, 2.0, 1.6)):
+    return np.array([*centre, *size, 0.0])
+
+
+def scene(n_boxes, moving_share, labels=None, prob=None):
+    """n_boxes clusters of 40 points; the first moving_share of each cluster's points move."""
+    xyz, moving, boxes = [], [], []
+    for k in range(n_boxes):
+        centre = np.array([8.0 * k, 0.0, 0.0])
+        xyz.append(cluster(centre, seed=k))
+        m = np.zeros(40, bool)
+        m[: int(round(moving_share[k] * 40))] = True
+        moving.append(m)
+        boxes.append(box_at(centre))
+    xyz, moving = np.concatenate(xyz), np.concatenate(moving)
+    prob = np.where(moving, 0.9, 1e-7) if prob is None else prob
+    labels = np.full(n_boxes, CAR) if labels is None else np.asarray(labels)
+    return xyz, moving, prob, np.array(boxes), labels
+
+
+def test_rule1_box_with_mostly_moving_points_moves_entirely():
+    xyz, moving, prob, boxes, labels = scene(2, [0.7, 0.5])
+    refined, state = refine(xyz, moving, prob, boxes, labels, np.eye(4), [], CFG)
+    assert state.tolist() == [True, False]
+    assert refined[:40].all()  # every point of box 0 is moving now
+    assert refined[40:].sum() == 20  # box 1 keeps the network's labels
+
+
+def test_points_outside_boxes_keep_their_label():
+    xyz, moving, prob, boxes, labels = scene(1, [1.0])
+    extra = np.array([[50.0, 0, 0], [60.0, 0, 0]])
+    refined, _ = refine(np.vstack([xyz, extra]), np.r_[moving, True, False], np.r_[prob, 0.9, 0.0], boxes, labels,
+                        np.eye(4), [], CFG)
+    assert refined[-2:].tolist() == [True, False]
+
+
+def test_rule2_highly_dynamic_scene_promotes_cars_with_low_confidence():
+    # 6 cars with 40 % moving points (> alpha1 = 0.3, < alpha0): more than beta1 = 5 moving cars
+    xyz, moving, _, boxes, labels = scene(7, [0.4] * 6 + [0.0])
+    prob = np.full(len(xyz), 1e-4)  # above beta0 = 1e-5 everywhere
+    refined, state = refine(xyz, moving, prob, boxes, labels, np.eye(4), [], CFG)
+    assert state.all()
+    # with only 5 such cars the scene is not highly dynamic
+    xyz, moving, _, boxes, labels = scene(6, [0.4] * 5 + [0.0])
+    _, state = refine(xyz, moving, np.full(len(xyz), 1e-4), boxes, labels, np.eye(4), [], CFG)
+    assert not state.any()
+
+
+def test_rule2_only_applies_to_cars():
+    xyz, moving, _, boxes, _ = scene(7, [0.4] * 7)
+    labels = np.array([CAR] * 6 + [PEDESTRIAN])
+    _, state = refine(xyz, moving, np.full(len(xyz), 1e-4), boxes, labels, np.eye(4), [], CFG)
+    assert state.tolist() == [True] * 6 + [False]
+
+
+def test_rule3_instances_moving_in_past_scans_keep_moving():
+    refiner = Refiner(CFG)
+    xyz, moving, prob, boxes, labels = scene(1, [1.0])
+    # the ego drives 1 m forward per scan; the car stays in the world frame, so it appears 1 m closer
+    for k in range(4):
+        pose = np.eye(4)
+        pose[0, 3] = float(k)
+        shifted = xyz - [k, 0, 0]
+        refiner(shifted, moving, prob, boxes - [k, 0, 0, 0, 0, 0, 0], labels, pose)
+    pose = np.eye(4)
+    pose[0, 3] = 4.0
+    still = np.zeros(len(xyz), bool)
+    refined, state = refiner(xyz - [4, 0, 0], still, np.zeros(len(xyz)), boxes - [4, 0, 0, 0, 0, 0, 0], labels, pose)
+    assert state.tolist() == [True]  # matched to a moving box in 4 > theta1 = 3 past scans
+    assert refined.all()
+
+
+def test_rule3_needs_more_than_theta1_matches_and_matching_sizes():
+    refiner = Refiner(CFG)
+    xyz, moving, prob, boxes, labels = scene(1, [1.0])
+    for _ in range(3):  # only three past moving observations
+        refiner(xyz, moving, prob, boxes, labels, np.eye(4))
+    _, state = refiner(xyz, np.zeros(len(xyz), bool), np.zeros(len(xyz)), boxes, labels, np.eye(4))
+    assert state.tolist() == [False]
+    refiner = Refiner(CFG)
+    for _ in range(5):
+        refiner(xyz, moving, prob, boxes, labels, np.eye(4))
+    bigger = boxes.copy()
+    bigger[:, 3] += 0.5  # sizes differ by more than 0.3 m: no match
+    _, state = refiner(xyz, np.zeros(len(xyz), bool), np.zeros(len(xyz)), bigger, labels, np.eye(4))
+    assert state.tolist() == [False]
+
+
+def test_history_is_kept_by_value_and_bounded():
+    refiner = Refiner(CFG)
+    xyz, moving, prob, boxes, labels = scene(1, [1.0])
+    for _ in range(8):
+        refiner(xyz, moving, prob, boxes, labels, np.eye(4))
+    assert len(refiner.history) == CFG["theta0"]
+    boxes[:] = 1000.0  # the caller reuses its arrays: the history must not change
+    assert refiner.history[0].boxes[0, 0] == 0.0
+
+
+def test_ground_points_under_a_box_are_not_taken_in():
+    xyz, moving, prob, boxes, labels = scene(1, [1.0])
+    ground = np.array([[0.0, 0.0, -0.79], [0.5, 0.2, -0.78]])  # within 3 cm above the box bottom (-0.8)
+    refined, _ = refine(np.vstack([xyz, ground]), np.r_[moving, False, False], np.r_[prob, 0, 0], boxes, labels,
+                        np.eye(4), [], CFG)
+    assert refined[-2:].tolist() == [False, False]
