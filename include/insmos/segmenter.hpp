@@ -7,6 +7,7 @@
 #include <memory>
 #include <optional>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include <Eigen/Geometry>
@@ -42,20 +43,23 @@ struct ModelInfo {
 
 struct SegmenterConfig {
   std::string model_path;                 // NAME.json; NAME.safetensors beside it
-  int num_threads = 2;                    // results do not depend on it
+  int num_threads = 2;                    // results do not depend on it; < 1: all cores
   bool refine = true;                     // run the instance-based refinement
   std::optional<int> n_scans;             // override the model's window length
   std::optional<RefinementConfig> refinement;  // override the model's thresholds
 };
 
-/// Milliseconds spent per stage of one scan.
+/// Milliseconds spent per stage of one scan (train.py predict's "window", "network", "refinement"
+/// and "total" are window, motion_net + detector + fusion, refinement and total).
 struct StageTimings {
   double window = 0;      // validity filter, alignment, 4D voxels
   double motion_net = 0;
   double detector = 0;    // voxelisation, encoder, BEV backbone, head, decoding + NMS
   double fusion = 0;
-  double refinement = 0;
+  double refinement = 0;  // refinement (when on) and the per-point instance ids
   double total = 0;
+  double network_input = 0;  // the 4D quantisation + voxelisation part of `window`
+  double network() const { return motion_net + detector + fusion; }
 };
 
 struct SegmentationResult {
@@ -68,6 +72,9 @@ struct SegmentationResult {
   bool history_reset = false;             // the stamp went backwards: the window restarted
   int window_scans = 0;                   // scans in this window (N, fewer after a start/reset)
   StageTimings timings;
+  std::vector<std::uint8_t> network_moving;  // per input point, the network's label before refinement
+  /// The network's finer stages in run order (NetworkOutput::stage_ms), milliseconds.
+  std::vector<std::pair<std::string, double>> network_stages;
 };
 
 class Segmenter {
@@ -80,6 +87,7 @@ class Segmenter {
 
   /// One scan in the sensor frame, the sensor pose in a fixed odometry frame, its stamp (s).
   /// Every point is answered. A stamp that does not increase resets the window and the history.
+  /// A non-finite stamp or pose is a std::invalid_argument (the state is then unchanged).
   SegmentationResult process(const PointsXYZI& points, const Eigen::Isometry3d& pose, double stamp);
 
   /// Forget the window and the refinement history.
@@ -90,6 +98,9 @@ class Segmenter {
   const RefinementConfig& refinement() const;
 
   const ModelInfo& model_info() const;
+  /// The window length in use (SegmenterConfig::n_scans, else the model's) and the thread count.
+  int n_scans() const;
+  int num_threads() const;
 
  private:
   struct Impl;

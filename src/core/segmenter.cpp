@@ -1,0 +1,157 @@
+// Scan-by-scan inference: window -> network -> refinement (mirrors
+// training/insmos_train/segmenter.py).
+#include "insmos/segmenter.hpp"
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <stdexcept>
+#include <string>
+
+#include "insmos/model.hpp"
+#include "insmos/network.hpp"
+#include "insmos/refinement.hpp"
+#include "insmos/scan_window.hpp"
+#include "insmos/thread_pool.hpp"
+
+namespace insmos {
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+double ms_since(Clock::time_point t) {
+  return std::chrono::duration<double, std::milli>(Clock::now() - t).count();
+}
+
+// moving_label of model.py: argmax == 2 with the first maximum winning (0, 0, 0 is static).
+bool moving_label(const float* l) { return l[2] > l[0] && l[2] > l[1]; }
+
+// moving_probability of model.py: softmax(logits)[2] in float32, as PyTorch's CPU kernel computes
+// it (max, exp(x - max), sum in order, times the reciprocal). Its vectorised exp may differ from
+// std::exp by an ulp, so probabilities agree to ~1e-7, not always bit for bit.
+float moving_probability(const float* l) {
+  const float m = std::max(std::max(l[0], l[1]), l[2]);
+  const float e0 = std::exp(l[0] - m), e1 = std::exp(l[1] - m), e2 = std::exp(l[2] - m);
+  float s = e0 + e1;
+  s = s + e2;
+  const float r = 1.0f / s;
+  return e2 * r;
+}
+
+int checked_n_scans(int n) {
+  if (n < 1) throw std::invalid_argument("Segmenter: n_scans must be >= 1, got " + std::to_string(n));
+  return n;
+}
+
+}  // namespace
+
+struct Segmenter::Impl {
+  SegmenterConfig config;
+  Model model;
+  ThreadPool pool;
+  Network network;
+  ScanWindow window;
+  Refiner refiner;
+
+  explicit Impl(const SegmenterConfig& c)
+      : config(c),
+        model(c.model_path),
+        pool(c.num_threads),
+        network(model, &pool),
+        window(checked_n_scans(c.n_scans.value_or(model.info().n_scans)), model.info().delta_t,
+               model.info().max_range),
+        refiner(c.refinement.value_or(model.info().refinement)) {}
+};
+
+Segmenter::Segmenter(const SegmenterConfig& config) : impl_(std::make_unique<Impl>(config)) {}
+Segmenter::~Segmenter() = default;
+
+void Segmenter::reset() {
+  impl_->window.clear();
+  impl_->refiner.reset();
+}
+
+void Segmenter::set_refinement(const RefinementConfig& refinement) { impl_->refiner.set_config(refinement); }
+const RefinementConfig& Segmenter::refinement() const { return impl_->refiner.config(); }
+const ModelInfo& Segmenter::model_info() const { return impl_->model.info(); }
+int Segmenter::n_scans() const { return impl_->window.n_scans(); }
+int Segmenter::num_threads() const { return impl_->pool.size(); }
+
+SegmentationResult Segmenter::process(const PointsXYZI& points, const Eigen::Isometry3d& pose, double stamp) {
+  Impl& s = *impl_;
+  const Clock::time_point t0 = Clock::now();
+  SegmentationResult result;
+
+  // ---- window
+  const long resets = s.window.reset_count();
+  const std::vector<uint8_t> valid = s.window.push(points, pose, stamp);  // throws before any change
+  result.history_reset = s.window.reset_count() != resets;
+  if (result.history_reset) s.refiner.reset();
+  const Window window = s.window.window(&s.pool);
+  result.window_scans = window.scans;
+  const double window_ms = ms_since(t0);
+
+  // ---- network (run on an empty current scan too, like the Python side: the past scans still
+  // make a window, the detector sees no point)
+  NetworkOutput out = s.network.forward(window);
+  const int64_t n_current = window.n_current;
+  if (out.logits.rows() != n_current) {
+    throw std::logic_error("Segmenter: the network answered " + std::to_string(out.logits.rows()) + " points of " +
+                           std::to_string(n_current));
+  }
+  result.timings.window = window_ms + out.input_ms;
+  result.timings.network_input = out.input_ms;
+  result.timings.motion_net = out.motion_net_ms;
+  result.timings.detector = out.detector_ms;
+  result.timings.fusion = out.fusion_ms;
+  result.network_stages = std::move(out.stage_ms);
+
+  // ---- labels, refinement, instances
+  const Clock::time_point t2 = Clock::now();
+  std::vector<uint8_t> net_moving(static_cast<std::size_t>(n_current));
+  std::vector<float> prob(static_cast<std::size_t>(n_current));
+  for (int64_t i = 0; i < n_current; ++i) {
+    const float* l = out.logits.data() + 3 * i;
+    net_moving[static_cast<std::size_t>(i)] = moving_label(l);
+    prob[static_cast<std::size_t>(i)] = moving_probability(l);
+  }
+  const Eigen::Matrix4d pose_matrix = pose.matrix();
+  std::vector<uint8_t> moving;
+  std::vector<uint8_t> box_moving(out.boxes.size(), 0);
+  if (s.config.refine) {
+    RefinementOutput refined = s.refiner(window.points, net_moving, prob, out.boxes, pose_matrix);
+    moving = std::move(refined.moving);
+    box_moving = std::move(refined.box_moving);
+  } else {
+    moving = net_moving;
+  }
+  const std::vector<int32_t> owner = box_owners(window.points, out.boxes, s.refiner.config().z_lift, n_current);
+  result.boxes = std::move(out.boxes);
+  for (std::size_t k = 0; k < result.boxes.size(); ++k) result.boxes[k].moving = box_moving[k] != 0;
+
+  // ---- every input point answered (invalid ones static, probability 0, no instance)
+  const std::size_t n = valid.size();
+  result.valid = valid;
+  result.moving.assign(n, 0);
+  result.network_moving.assign(n, 0);
+  result.probability.assign(n, 0.0f);
+  result.instance.assign(n, 0);
+  std::size_t r = 0;
+  for (std::size_t i = 0; i < n; ++i) {
+    if (!valid[i]) {
+      ++result.invalid_points;
+      continue;
+    }
+    result.moving[i] = moving[r];
+    result.network_moving[i] = net_moving[r];
+    result.probability[i] = prob[r];
+    result.instance[i] = owner[r] + 1;
+    ++r;
+  }
+  result.timings.refinement = ms_since(t2);
+  result.timings.total = ms_since(t0);
+  return result;
+}
+
+}  // namespace insmos
