@@ -1,0 +1,157 @@
+// An exported InsMOS model: NAME.json (format "insmos-model", version 1: config, bn_eps, the
+// tensor manifest, the name of the weights file) + NAME.safetensors (fp32 tensors under their
+// PyTorch names, BatchNorm stored beside each conv). Mirrors training/insmos_train/export.py.
+// ROS-free.
+//
+// The loader parses the architecture from `config`, derives the name and shape of every tensor
+// the architecture needs (expected_tensors) and checks each of them in the manifest and in the
+// safetensors header (dtype F32, shape, data inside the file). Every failure is a ModelError whose
+// message names the file and the offending field or tensor. Tensors the architecture does not use
+// are ignored (as the Python loader does).
+#pragma once
+
+#include <array>
+#include <cstdint>
+#include <map>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+#include "insmos/dense_conv.hpp"   // Conv2dWeight, ConvTranspose2dWeight
+#include "insmos/segmenter.hpp"    // ModelInfo
+#include "insmos/sparse_conv.hpp"  // ConvWeight
+#include "insmos/sparse_tensor.hpp"  // Vec4i
+
+namespace insmos {
+
+class ModelError : public std::runtime_error {
+ public:
+  using std::runtime_error::runtime_error;
+};
+
+// ---------------------------------------------------------------- the architecture (config)
+struct MotionNetConfig {
+  double voxel_size = 0.1;
+  Vec4i stem_kernel{5, 5, 5, 1};
+  Vec4i block_kernel{3, 3, 3, 3};
+  std::array<int, 4> enc_widths{8, 8, 16, 32};  // stem, b1, b2, b3
+  std::array<int, 3> dec_widths{32, 16, 8};     // u2, u1, u0
+};
+
+struct DetectorConfig {
+  bool enabled = true;
+  std::array<double, 6> point_range{-60, -50, -3, 60, 50, 1};  // x, y, z min, then max (m)
+  double voxel_size = 0.1;
+  int max_points_per_voxel = 5;
+  std::array<int, 5> widths{16, 16, 32, 64, 128};  // conv_input, conv1, conv2, conv3, conv4
+  int out_width = 128, bev_width = 128, bev_layers = 5, up_width = 256;
+  std::vector<std::string> classes{"Car", "Pedestrian", "Cyclist"};
+  double score_threshold = 0.1;
+  int peak_kernel = 0;  // <= 1: no peak extraction; else odd
+  int pre_max = 4096;
+  double nms_iou = 0.01;
+  int post_max = 500;
+
+  /// Voxel grid (x, y, z) of the point range: round((max − min) / voxel_size).
+  Vec4i grid_shape() const;
+  /// Cells along z after the encoder (three k3 s2 p1 stages, then conv_out k3 s2 p0).
+  int bev_height() const;
+  /// Heatmap cell (m): voxel_size · 8 / 2.
+  double bev_cell() const { return voxel_size * 8 / 2; }
+  int n_classes() const { return static_cast<int>(classes.size()); }
+};
+
+struct FusionConfig {
+  bool enabled = true;
+  std::vector<int> instance_levels{8, 4, 2, 1};
+  bool has_level(int stride) const;
+};
+
+struct BnEps {
+  double motion_net = 1e-5, detector = 1e-3, fusion = 1e-3;
+};
+
+struct ModelConfig {
+  MotionNetConfig motion_net;
+  DetectorConfig detector;
+  FusionConfig fusion;
+};
+
+/// Name -> shape of every tensor the architecture of `config` needs (the names of the PyTorch
+/// state dict: "motion_net.stem.conv.weight" …).
+std::map<std::string, std::vector<int64_t>> expected_tensors(const ModelConfig& config);
+
+// ---------------------------------------------------------------- safetensors
+/// A whole .safetensors file in memory: 8-byte little-endian header length, JSON header
+/// {name: {dtype, shape, data_offsets}}, raw data. The constructor checks the header and that
+/// every entry's data lies inside the file; errors are ModelErrors naming the file and tensor.
+class SafetensorsFile {
+ public:
+  struct Entry {
+    std::string dtype;  // "F32", "I32", "I64", "U8", ...
+    std::vector<int64_t> shape;
+    uint64_t begin = 0, end = 0;  // byte offsets into the data
+    int64_t numel() const;
+  };
+
+  explicit SafetensorsFile(const std::string& path);
+  const std::string& path() const { return path_; }
+  const std::map<std::string, Entry>& entries() const { return entries_; }
+  bool has(const std::string& name) const { return entries_.count(name) != 0; }
+  const Entry& entry(const std::string& name) const;  // ModelError when absent
+  const unsigned char* data(const Entry& e) const { return bytes_.data() + data_start_ + e.begin; }
+  /// F32 tensor values (ModelError for another dtype or a size that does not match the shape).
+  std::vector<float> floats(const std::string& name) const;
+  /// I32, I64 (range-checked), U8 or BOOL values as int32.
+  std::vector<int32_t> ints(const std::string& name) const;
+
+ private:
+  std::string path_;
+  std::vector<unsigned char> bytes_;
+  uint64_t data_start_ = 0;
+  std::map<std::string, Entry> entries_;
+};
+
+// ---------------------------------------------------------------- the model
+struct Tensor {
+  std::vector<int64_t> shape;
+  std::vector<float> data;
+  int64_t numel() const { return static_cast<int64_t>(data.size()); }
+};
+
+class Model {
+ public:
+  /// Loads NAME.json and the safetensors file it names (beside it). Throws ModelError.
+  explicit Model(const std::string& json_path);
+
+  const ModelInfo& info() const { return info_; }
+  const ModelConfig& config() const { return config_; }
+  const BnEps& bn_eps() const { return bn_eps_; }
+  const std::string& path() const { return info_.path; }
+
+  bool has_tensor(const std::string& name) const { return tensors_.count(name) != 0; }
+  /// A checked tensor; ModelError naming it when the model has none of that name.
+  const Tensor& tensor(const std::string& name) const;
+  const std::map<std::string, Tensor>& tensors() const { return tensors_; }
+
+  // Layer weights, BatchNorm folded (eps from bn_eps):
+  /// PREFIX.conv.weight [K, c_in, c_out] + PREFIX.bn.{weight, bias, running_mean, running_var}.
+  ConvWeight sparse_conv_bn(const std::string& prefix, double eps) const;
+  /// PREFIX.linear.weight [c_out, c_in] + PREFIX.linear.bias as a 1-tap ConvWeight.
+  ConvWeight sparse_linear(const std::string& prefix) const;
+  /// CONV.weight [c_out, c_in, kh, kw] (+ CONV.bias when `bias`), then BN.* folded when `bn` is
+  /// not empty.
+  Conv2dWeight conv2d(const std::string& conv, bool bias, const std::string& bn = "", double eps = 0) const;
+  /// CONV.weight [c_in, c_out, kh, kw], BN.* folded.
+  ConvTranspose2dWeight conv_transpose2d_bn(const std::string& conv, const std::string& bn, double eps) const;
+
+ private:
+  std::vector<float> vector_of(const std::string& name) const;
+
+  ModelInfo info_;
+  ModelConfig config_;
+  BnEps bn_eps_;
+  std::map<std::string, Tensor> tensors_;  // the ones the architecture needs, checked
+};
+
+}  // namespace insmos

@@ -1,0 +1,42 @@
+// MotionNet: the 4D sparse U-Net over the aligned scan window (DESIGN §3.1), from an exported
+// model. Mirrors training/insmos_train/motion_net.py. ROS-free.
+#pragma once
+
+#include <array>
+#include <vector>
+
+#include "insmos/network.hpp"  // NetworkTrace
+#include "insmos/sparse_conv.hpp"
+
+namespace insmos {
+
+class Model;
+
+/// The constant input feature of every 4D voxel.
+constexpr float kMotionInputFeature = 0.5f;
+
+/// The MotionNet input: the unique 4D sites (V × 4, x, y, z, t) with the constant feature.
+SparseTensor window_tensor(CoordinateManager& manager, std::vector<int32_t> coords4d);
+
+class MotionNet {
+ public:
+  /// Reads motion_net.* from the model, BatchNorm folded (eps bn_eps.motion_net).
+  explicit MotionNet(const Model& model);
+
+  /// The 3 logits (unlabeled, static, moving) per stride-1 site of x. Records motion_net.stem,
+  /// motion_net.down.{0,1,2}, motion_net.up.{0,1,2} and motion_net.out in `trace`.
+  SparseTensor forward(const SparseTensor& x, NetworkTrace* trace = nullptr) const;
+
+ private:
+  struct Block {
+    ConvWeight conv;  // the strided (down) or transposed (up) k2 conv
+    ConvWeight conv1, conv2, shortcut;
+    bool has_shortcut = false;
+  };
+  Kernel stem_kernel_, block_kernel_, down_kernel_;
+  ConvWeight stem_;
+  std::array<Block, 3> down_, up_;
+  ConvWeight out_;
+};
+
+}  // namespace insmos

@@ -1,0 +1,90 @@
+// The InsMOS network in C++: MotionNet -> instance detection -> upsample fusion, from an exported
+// model (model.hpp). Mirrors training/insmos_train/model.py; the stage files are motion_net.hpp,
+// detector.hpp and fusion.hpp, the box geometry box_ops.hpp. ROS-free. docs/NETWORK_CPP.md.
+#pragma once
+
+#include <cstdint>
+#include <map>
+#include <memory>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include <Eigen/Core>
+
+#include "insmos/box_ops.hpp"      // Detections
+#include "insmos/dense_conv.hpp"   // DenseTensor
+#include "insmos/kitti_io.hpp"     // Box
+#include "insmos/scan_window.hpp"  // Window
+#include "insmos/sparse_tensor.hpp"
+
+namespace insmos {
+
+class Model;       // model.hpp: the loaded NAME.json + NAME.safetensors
+class ThreadPool;  // thread_pool.hpp
+
+using Logits = Eigen::Matrix<float, Eigen::Dynamic, 3, Eigen::RowMajor>;
+
+/// What one forward pass gives for the current scan's valid points.
+struct NetworkOutput {
+  Logits motion_logits;     // MotionNet's (unlabeled, static, moving) per current point
+  Logits logits;            // final logits per current point (0, 0, 0 outside the detection range)
+  std::vector<Box> boxes;   // decoded + NMS'd detections (moving = false; the refinement decides)
+  Detections detections;    // the same boxes in double precision, labels as ints (NMS order)
+  double input_ms = 0;      // 4D quantisation + voxelisation of the window (forward(Window) only)
+  double motion_net_ms = 0, detector_ms = 0, fusion_ms = 0;
+  /// Finer stages in run order ("motion_net.maps+convs", "detector.encoder", …), milliseconds.
+  std::vector<std::pair<std::string, double>> stage_ms;
+};
+
+/// The network's input after quantisation: the unique 4D sites of the window and, for the current
+/// scan, each point's site and the points themselves.
+struct NetworkInput {
+  std::vector<int32_t> coords4d;      // V × 4 (x, y, z, t), in order of their first point
+  std::vector<int32_t> point_site4d;  // one per current point: its row in coords4d
+  PointsXYZI points;                  // the current scan's points (x, y, z, intensity)
+};
+
+/// Quantises the window like scan_window.quantize_4d (floor(p / voxel_size), the division in
+/// float32) and voxelises it (sparse.voxelize: sites in order of first appearance).
+NetworkInput make_network_input(const Window& window, double voxel_size, ThreadPool* pool = nullptr);
+
+/// Optional record of named intermediate tensors of one forward pass, for the parity tests. The
+/// names are those of training/insmos_train/export.py's fixtures: a sparse module output NAME is
+/// NAME.coords (int, rows × D, finest-grid units) + NAME.feats (rows × C); dense ones (C, H, W).
+struct TraceTensor {
+  std::vector<int64_t> shape;
+  std::vector<float> floats;   // for float tensors
+  std::vector<int32_t> ints;   // for integer tensors
+  bool is_int = false;
+};
+
+struct NetworkTrace {
+  std::map<std::string, TraceTensor> tensors;
+
+  void add_sparse(const std::string& name, const SparseTensor& x);
+  void add_matrix(const std::string& name, const float* data, int64_t rows, int64_t cols);
+  void add_dense(const std::string& name, const DenseTensor& x, int first_channel = 0, int channels = -1);
+  void add_ints(const std::string& name, std::vector<int32_t> values, std::vector<int64_t> shape);
+};
+
+class Network {
+ public:
+  /// Builds the layers from the model's config and tensors (BatchNorm folded here).
+  Network(const Model& model, ThreadPool* pool);
+  ~Network();
+  Network(const Network&) = delete;
+  Network& operator=(const Network&) = delete;
+
+  NetworkOutput forward(const Window& window);
+  /// The same, recording the intermediate tensors into `trace` when it is not null.
+  NetworkOutput forward(const Window& window, NetworkTrace* trace);
+  /// From an already quantised input (the parity tests feed the Python side's).
+  NetworkOutput forward(const NetworkInput& input, NetworkTrace* trace = nullptr);
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace insmos

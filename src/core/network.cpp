@@ -1,0 +1,193 @@
+// The whole network (include/insmos/network.hpp), as training/insmos_train/model.py.
+#include "insmos/network.hpp"
+
+#include <chrono>
+#include <cmath>
+#include <optional>
+
+#include "insmos/detector.hpp"
+#include "insmos/fusion.hpp"
+#include "insmos/model.hpp"
+#include "insmos/motion_net.hpp"
+#include "insmos/thread_pool.hpp"
+
+namespace insmos {
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+double ms_since(Clock::time_point t0) { return std::chrono::duration<double, std::milli>(Clock::now() - t0).count(); }
+
+Box to_box(const BoxParams& b, int label, double score) {
+  Box box;
+  box.cls = static_cast<ObjectClass>(label);
+  box.score = score;
+  box.moving = false;
+  box.center = Eigen::Vector3d(b[0], b[1], b[2]);
+  box.size = Eigen::Vector3d(b[3], b[4], b[5]);
+  box.yaw = b[6];
+  return box;
+}
+
+}  // namespace
+
+// ---------------------------------------------------------------- the trace
+void NetworkTrace::add_sparse(const std::string& name, const SparseTensor& x) {
+  const CoordinateSet& s = x.cset();
+  add_ints(name + ".coords", s.coords, {s.size(), s.dim});
+  add_matrix(name + ".feats", x.feats.data(), x.feats.rows(), x.feats.cols());
+}
+
+void NetworkTrace::add_matrix(const std::string& name, const float* data, int64_t rows, int64_t cols) {
+  TraceTensor t;
+  t.shape = {rows, cols};
+  t.floats.assign(data, data + rows * cols);
+  tensors[name] = std::move(t);
+}
+
+void NetworkTrace::add_dense(const std::string& name, const DenseTensor& x, int first_channel, int channels) {
+  if (channels < 0) channels = x.channels - first_channel;
+  TraceTensor t;
+  t.shape = {channels, x.height, x.width};
+  t.floats.assign(x.channel(first_channel), x.channel(first_channel) + channels * x.plane());
+  tensors[name] = std::move(t);
+}
+
+void NetworkTrace::add_ints(const std::string& name, std::vector<int32_t> values, std::vector<int64_t> shape) {
+  TraceTensor t;
+  t.shape = std::move(shape);
+  t.ints = std::move(values);
+  t.is_int = true;
+  tensors[name] = std::move(t);
+}
+
+// ---------------------------------------------------------------- the input
+NetworkInput make_network_input(const Window& window, double voxel_size, ThreadPool* pool) {
+  const int64_t n = window.points.rows();
+  if (static_cast<int64_t>(window.t.size()) != n)
+    throw std::invalid_argument("make_network_input: the window needs one t per point");
+  if (window.n_current < 0 || window.n_current > n)
+    throw std::invalid_argument("make_network_input: n_current exceeds the window's points");
+  const float vs = static_cast<float>(voxel_size);
+  std::vector<int32_t> cells(static_cast<size_t>(4 * n));
+  parallel_ranges(pool, n, 65536, [&](int64_t begin, int64_t end, int) {
+    for (int64_t i = begin; i < end; ++i) {
+      int32_t* c = cells.data() + 4 * i;
+      for (int d = 0; d < 3; ++d) {
+        // np.floor(points / np.float32(voxel_size)): float32 division (never a multiplication)
+        const float f = std::floor(window.points(i, d) / vs);
+        // beyond the packable range: voxelize() reports it (out_of_range)
+        c[d] = std::abs(f) < 1e9f ? static_cast<int32_t>(f) : (f > 0 ? 1000000000 : -1000000000);
+      }
+      c[3] = window.t[static_cast<size_t>(i)];
+    }
+  });
+  Voxelization v = voxelize(cells, 4);
+  NetworkInput in;
+  in.coords4d = std::move(v.sites);
+  in.point_site4d.assign(v.point_to_site.begin(), v.point_to_site.begin() + window.n_current);
+  in.points = window.points.topRows(window.n_current);
+  return in;
+}
+
+// ---------------------------------------------------------------- the network
+struct Network::Impl {
+  ThreadPool* pool;
+  double motion_voxel;
+  MotionNet motion_net;
+  std::optional<Detector> detector;
+  std::optional<Fusion> fusion;
+
+  Impl(const Model& model, ThreadPool* p)
+      : pool(p), motion_voxel(model.config().motion_net.voxel_size), motion_net(model) {
+    if (model.config().detector.enabled) detector.emplace(model);
+    if (model.config().fusion.enabled) fusion.emplace(model);
+  }
+
+  NetworkOutput forward(const NetworkInput& in, NetworkTrace* trace) {
+    NetworkOutput out;
+    const int64_t n = in.points.rows();
+    if (static_cast<int64_t>(in.point_site4d.size()) != n)
+      throw std::invalid_argument("Network::forward: one 4D site per current point expected");
+    if (trace) {
+      trace->add_ints("input.coords4d", in.coords4d, {static_cast<int64_t>(in.coords4d.size() / 4), 4});
+      trace->add_ints("input.point_site4d", in.point_site4d, {n});
+      trace->add_matrix("input.points", in.points.data(), n, 4);
+    }
+    // ---- MotionNet (its coordinate sets and maps are dropped before the detector runs)
+    auto t0 = Clock::now();
+    out.motion_logits.resize(n, 3);
+    {
+      CoordinateManager m4(pool);
+      const SparseTensor x = window_tensor(m4, in.coords4d);
+      const SparseTensor logits = motion_net.forward(x, trace);
+      const int64_t sites = logits.size();
+      for (int64_t i = 0; i < n; ++i) {
+        const int32_t s = in.point_site4d[static_cast<size_t>(i)];
+        if (s < 0 || s >= sites) throw std::out_of_range("Network::forward: point_site4d out of range");
+        out.motion_logits.row(i) = logits.feats.row(s);
+      }
+    }
+    out.motion_net_ms = ms_since(t0);
+    out.stage_ms.emplace_back("motion_net", out.motion_net_ms);
+    if (trace) trace->add_matrix("motion.point_logits", out.motion_logits.data(), n, 3);
+    if (!detector) {
+      out.logits = out.motion_logits;
+      return out;
+    }
+    // ---- detector
+    t0 = Clock::now();
+    CoordinateManager m3(pool);
+    auto tv = Clock::now();
+    DetectorInput din = detector->voxelize(m3, in.points, out.motion_logits, pool);
+    out.stage_ms.emplace_back("detector.voxelize", ms_since(tv));
+    if (trace) {
+      trace->add_sparse("detector.input", din.x);
+      trace->add_ints("detector.point_voxel", din.point_voxel, {n});
+    }
+    DetectorOutput dout = detector->forward(din.x, trace);
+    out.detector_ms = ms_since(t0);
+    out.stage_ms.emplace_back("detector.encoder", dout.encoder_ms);
+    out.stage_ms.emplace_back("detector.bev", dout.bev_ms);
+    out.stage_ms.emplace_back("detector.backbone", dout.backbone_ms);
+    out.stage_ms.emplace_back("detector.head", dout.head_ms);
+    out.stage_ms.emplace_back("detector.decode", dout.decode_ms);
+    out.detections = std::move(dout.detections);
+    for (size_t k = 0; k < out.detections.size(); ++k)
+      out.boxes.push_back(to_box(out.detections.boxes[k], out.detections.labels[k], out.detections.scores[k]));
+    if (!fusion) {
+      out.logits = out.motion_logits;
+      return out;
+    }
+    // ---- fusion
+    t0 = Clock::now();
+    const SparseTensor voxel_logits = fusion->forward(dout.levels, out.detections, trace);
+    out.logits = Logits::Zero(n, 3);
+    for (int64_t i = 0; i < n; ++i) {
+      const int32_t v = din.point_voxel[static_cast<size_t>(i)];
+      if (v >= 0) out.logits.row(i) = voxel_logits.feats.row(v);
+    }
+    out.fusion_ms = ms_since(t0);
+    out.stage_ms.emplace_back("fusion", out.fusion_ms);
+    return out;
+  }
+};
+
+Network::Network(const Model& model, ThreadPool* pool) : impl_(std::make_unique<Impl>(model, pool)) {}
+Network::~Network() = default;
+
+NetworkOutput Network::forward(const Window& window) { return forward(window, nullptr); }
+
+NetworkOutput Network::forward(const Window& window, NetworkTrace* trace) {
+  const auto t0 = Clock::now();
+  const NetworkInput in = make_network_input(window, impl_->motion_voxel, impl_->pool);
+  const double input_ms = ms_since(t0);
+  NetworkOutput out = impl_->forward(in, trace);
+  out.input_ms = input_ms;
+  out.stage_ms.insert(out.stage_ms.begin(), {"input", input_ms});
+  return out;
+}
+
+NetworkOutput Network::forward(const NetworkInput& input, NetworkTrace* trace) { return impl_->forward(input, trace); }
+
+}  // namespace insmos

@@ -1,0 +1,397 @@
+// The model loader (include/insmos/model.hpp): a tiny valid model written here from C++, then
+// every way a file can be broken, each with its clear error. Also a smoke run of the network on
+// that model (results independent of the thread count).
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <random>
+#include <string>
+
+#include <unistd.h>
+
+#include <nlohmann/json.hpp>
+
+#include "insmos/model.hpp"
+#include "insmos/network.hpp"
+#include "insmos/thread_pool.hpp"
+
+namespace insmos {
+namespace {
+
+namespace fs = std::filesystem;
+using json = nlohmann::json;
+
+json tiny_config() {
+  return json::parse(R"({
+    "name": "unit",
+    "window": {"n_scans": 3, "delta_t": 0.1, "max_range": 50.0},
+    "motion_net": {"voxel_size": 0.2, "stem_kernel": [3, 3, 3, 1], "block_kernel": [3, 3, 3, 3],
+                   "enc_widths": [2, 2, 4, 4], "dec_widths": [4, 2, 2]},
+    "detector": {"enabled": true, "detach_motion": false, "point_range": [-20.0, -20.0, -3.0, 20.0, 20.0, 1.0],
+                 "voxel_size": 0.1, "max_points_per_voxel": 5, "widths": [4, 4, 4, 4, 8], "out_width": 4,
+                 "bev_width": 8, "bev_layers": 1, "up_width": 8, "classes": ["Car", "Pedestrian", "Cyclist"],
+                 "score_threshold": 0.1, "peak_kernel": 3, "pre_max": 100, "nms_iou": 0.01, "post_max": 50},
+    "fusion": {"enabled": true, "instance_levels": [8, 4, 2, 1]},
+    "refinement": {"alpha0": 0.6, "alpha1": 0.3, "beta0": 1e-05, "beta1": 5, "theta0": 5, "theta1": 3,
+                   "z_lift": 0.03, "match_xy": 1.0, "match_z": 0.5, "match_size": 0.25}
+  })");
+}
+
+/// A valid model (random weights, BatchNorm with positive variances) that tests then break.
+struct TinyModel {
+  json header;
+  std::map<std::string, std::vector<int64_t>> shapes;
+  std::map<std::string, std::vector<float>> values;
+  std::map<std::string, std::string> dtypes;  // override per tensor (default F32)
+
+  explicit TinyModel(const json& config = tiny_config()) {
+    header = {{"format", "insmos-model"}, {"version", 1}, {"config", config},
+              {"bn_eps", {{"motion_net", 1e-5}, {"detector", 1e-3}, {"fusion", 1e-3}}},
+              {"bn_folded", false}, {"safetensors", "unit.safetensors"}};
+    ModelConfig parsed;  // the shapes come from the loader's own manifest of this architecture
+    parsed.motion_net.voxel_size = config["motion_net"]["voxel_size"];
+    for (int i = 0; i < 4; ++i) {
+      parsed.motion_net.stem_kernel[i] = config["motion_net"]["stem_kernel"][i];
+      parsed.motion_net.block_kernel[i] = config["motion_net"]["block_kernel"][i];
+      parsed.motion_net.enc_widths[static_cast<size_t>(i)] = config["motion_net"]["enc_widths"][i];
+    }
+    for (int i = 0; i < 3; ++i) parsed.motion_net.dec_widths[static_cast<size_t>(i)] = config["motion_net"]["dec_widths"][i];
+    const json& d = config["detector"];
+    parsed.detector.enabled = d["enabled"];
+    for (int i = 0; i < 6; ++i) parsed.detector.point_range[static_cast<size_t>(i)] = d["point_range"][i];
+    parsed.detector.voxel_size = d["voxel_size"];
+    for (int i = 0; i < 5; ++i) parsed.detector.widths[static_cast<size_t>(i)] = d["widths"][i];
+    parsed.detector.out_width = d["out_width"];
+    parsed.detector.bev_width = d["bev_width"];
+    parsed.detector.bev_layers = d["bev_layers"];
+    parsed.detector.up_width = d["up_width"];
+    parsed.detector.classes = d["classes"].get<std::vector<std::string>>();
+    parsed.fusion.enabled = config["fusion"]["enabled"];
+    parsed.fusion.instance_levels = config["fusion"]["instance_levels"].get<std::vector<int>>();
+    shapes = expected_tensors(parsed);
+    std::mt19937 rng(7);
+    std::uniform_real_distribution<float> u(-0.5f, 0.5f);
+    for (const auto& [name, shape] : shapes) {
+      int64_t n = 1;
+      for (int64_t s : shape) n *= s;
+      std::vector<float> v(static_cast<size_t>(n));
+      const bool var = name.size() > 11 && name.compare(name.size() - 11, 11, "running_var") == 0;
+      const bool gamma = name.size() > 9 && name.find(".bn.weight") != std::string::npos;
+      for (float& x : v) x = var ? 0.5f + std::abs(u(rng)) : gamma ? 1.0f + u(rng) : u(rng);
+      values[name] = std::move(v);
+    }
+    json manifest = json::object();
+    for (const auto& [name, shape] : shapes) manifest[name] = shape;
+    header["tensors"] = manifest;
+  }
+
+  /// Writes DIR/unit.json and DIR/<header.safetensors>; returns the .json path.
+  std::string write(const fs::path& dir, const std::string& json_text = "") const {
+    fs::create_directories(dir);
+    std::ofstream(dir / "unit.json") << (json_text.empty() ? header.dump(1) : json_text);
+    json st = json::object();
+    std::string data;
+    for (const auto& [name, v] : values) {
+      const auto it = dtypes.find(name);
+      const std::string dtype = it == dtypes.end() ? "F32" : it->second;
+      const size_t begin = data.size();
+      if (dtype == "F16") {
+        data.append(v.size() * 2, '\0');
+      } else {
+        data.append(reinterpret_cast<const char*>(v.data()), v.size() * 4);
+      }
+      std::vector<int64_t> shape = shapes.count(name) ? shapes.at(name) : std::vector<int64_t>{static_cast<int64_t>(v.size())};
+      st[name] = {{"dtype", dtype}, {"shape", shape}, {"data_offsets", {begin, data.size()}}};
+    }
+    st["__metadata__"] = {{"format", "insmos-model"}};
+    std::string h = st.dump();
+    std::ofstream out(dir / header["safetensors"].get<std::string>(), std::ios::binary);
+    const uint64_t n = h.size();
+    for (int i = 0; i < 8; ++i) out.put(static_cast<char>((n >> (8 * i)) & 0xff));
+    out << h << data;
+    return (dir / "unit.json").string();
+  }
+};
+
+class ModelLoader : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    dir_ = fs::temp_directory_path() / ("insmos_test_model_" + std::to_string(::getpid()) + "_" +
+                                        ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    fs::remove_all(dir_);
+  }
+  void TearDown() override { fs::remove_all(dir_); }
+
+  /// The ModelError message of loading `path` ("" when it loads).
+  static std::string error_of(const std::string& path) {
+    try {
+      Model m(path);
+    } catch (const ModelError& e) {
+      return e.what();
+    }
+    return "";
+  }
+  fs::path dir_;
+};
+
+#define EXPECT_ERROR_HAS(msg, part) EXPECT_NE((msg).find(part), std::string::npos) << "message: " << (msg)
+
+TEST_F(ModelLoader, LoadsAValidModelAndFillsTheInfo) {
+  TinyModel t;
+  const std::string path = t.write(dir_);
+  const Model m(path);
+  EXPECT_EQ(m.info().name, "unit");
+  EXPECT_EQ(m.info().path, path);
+  EXPECT_EQ(m.info().n_scans, 3);
+  EXPECT_DOUBLE_EQ(m.info().delta_t, 0.1);
+  EXPECT_DOUBLE_EQ(m.info().max_range, 50.0);
+  EXPECT_EQ(m.info().class_names, (std::vector<std::string>{"Car", "Pedestrian", "Cyclist"}));
+  EXPECT_DOUBLE_EQ(m.info().refinement.match_size, 0.25);
+  EXPECT_EQ(m.info().refinement.theta0, 5);
+  EXPECT_EQ(m.config().detector.grid_shape(), (Vec4i{400, 400, 40, 1}));
+  EXPECT_EQ(m.config().detector.bev_height(), 2);
+  EXPECT_EQ(m.tensors().size(), t.shapes.size());
+  EXPECT_EQ(m.tensor("motion_net.stem.conv.weight").shape, (std::vector<int64_t>{27, 1, 2}));
+  EXPECT_DOUBLE_EQ(m.bn_eps().detector, 1e-3);
+}
+
+TEST_F(ModelLoader, FoldsBatchNormWithTheModulesEps) {
+  TinyModel t;
+  const Model m(t.write(dir_));
+  const ConvWeight w = m.sparse_conv_bn("motion_net.stem", 1e-5);
+  const auto& raw = t.values.at("motion_net.stem.conv.weight");
+  const auto& g = t.values.at("motion_net.stem.bn.weight");
+  const auto& b = t.values.at("motion_net.stem.bn.bias");
+  const auto& mu = t.values.at("motion_net.stem.bn.running_mean");
+  const auto& var = t.values.at("motion_net.stem.bn.running_var");
+  for (int c = 0; c < 2; ++c) {
+    const float s = g[c] / std::sqrt(var[c] + 1e-5f);
+    EXPECT_FLOAT_EQ(w.weight[static_cast<size_t>(5 * 2 + c)], raw[static_cast<size_t>(5 * 2 + c)] * s);
+    EXPECT_FLOAT_EQ(w.bias[static_cast<size_t>(c)], b[c] - mu[c] * s);
+  }
+  // a linear layer is [c_out, c_in] in PyTorch, [1, c_in, c_out] here
+  const ConvWeight l = m.sparse_linear("motion_net.out");
+  EXPECT_EQ(l.c_in, 2);
+  EXPECT_EQ(l.c_out, 3);
+  EXPECT_FLOAT_EQ(l.weight[1 * 3 + 2], t.values.at("motion_net.out.linear.weight")[2 * 2 + 1]);
+}
+
+TEST_F(ModelLoader, MissingJson) {
+  const std::string msg = error_of((dir_ / "nope.json").string());
+  EXPECT_ERROR_HAS(msg, "nope.json");
+  EXPECT_ERROR_HAS(msg, "does not exist");
+}
+
+TEST_F(ModelLoader, MissingSafetensors) {
+  TinyModel t;
+  const std::string path = t.write(dir_);
+  fs::remove(dir_ / "unit.safetensors");
+  const std::string msg = error_of(path);
+  EXPECT_ERROR_HAS(msg, "unit.safetensors");
+  EXPECT_ERROR_HAS(msg, "does not exist");
+}
+
+TEST_F(ModelLoader, TruncatedSafetensors) {
+  TinyModel t;
+  const std::string path = t.write(dir_);
+  const fs::path st = dir_ / "unit.safetensors";
+  const auto size = fs::file_size(st);
+  fs::resize_file(st, size - 10);  // the last tensor's data is cut
+  std::string msg = error_of(path);
+  EXPECT_ERROR_HAS(msg, "truncated");
+  EXPECT_ERROR_HAS(msg, "tensor '");
+  fs::resize_file(st, 100);  // inside the header
+  msg = error_of(path);
+  EXPECT_ERROR_HAS(msg, "header claims");
+  fs::resize_file(st, 5);  // not even the length
+  msg = error_of(path);
+  EXPECT_ERROR_HAS(msg, "shorter than the 8-byte header length");
+}
+
+TEST_F(ModelLoader, WrongVersionAndFormat) {
+  TinyModel t;
+  t.header["version"] = 2;
+  std::string msg = error_of(t.write(dir_));
+  EXPECT_ERROR_HAS(msg, "version");
+  EXPECT_ERROR_HAS(msg, "reads version 1");
+  t.header["version"] = 1;
+  t.header["format"] = "something-else";
+  msg = error_of(t.write(dir_));
+  EXPECT_ERROR_HAS(msg, "format");
+  EXPECT_ERROR_HAS(msg, "something-else");
+}
+
+TEST_F(ModelLoader, MissingTensor) {
+  TinyModel t;
+  t.values.erase("fusion.fuse4.bn.running_var");
+  const std::string msg = error_of(t.write(dir_));
+  EXPECT_ERROR_HAS(msg, "'fusion.fuse4.bn.running_var' is missing");
+  // missing from the manifest of the .json
+  TinyModel u;
+  u.header["tensors"].erase("detector.head.box.bias");
+  const std::string msg2 = error_of(u.write(dir_));
+  EXPECT_ERROR_HAS(msg2, "tensors: no entry 'detector.head.box.bias'");
+}
+
+TEST_F(ModelLoader, WrongShape) {
+  TinyModel t;
+  t.shapes["motion_net.down.1.block.conv1.conv.weight"] = {81, 2, 5};
+  t.values["motion_net.down.1.block.conv1.conv.weight"].resize(81 * 2 * 5);
+  const std::string msg = error_of(t.write(dir_));
+  EXPECT_ERROR_HAS(msg, "'motion_net.down.1.block.conv1.conv.weight' has shape [81, 2, 5]");
+  EXPECT_ERROR_HAS(msg, "[81, 2, 4]");
+  // a config that does not match the weights (the manifest is checked first)
+  TinyModel u;
+  u.header["config"]["detector"]["bev_layers"] = 2;
+  const std::string msg2 = error_of(u.write(dir_));
+  EXPECT_ERROR_HAS(msg2, "detector.backbone.convs.2.0.weight");
+}
+
+TEST_F(ModelLoader, WrongDtype) {
+  TinyModel t;
+  t.dtypes["detector.encoder.conv2.subm1.conv.weight"] = "F16";
+  const std::string msg = error_of(t.write(dir_));
+  EXPECT_ERROR_HAS(msg, "'detector.encoder.conv2.subm1.conv.weight' has dtype F16, expected F32");
+}
+
+TEST_F(ModelLoader, BadJson) {
+  TinyModel t;
+  std::string text = t.header.dump();
+  text.resize(text.size() / 2);
+  const std::string msg = error_of(t.write(dir_, text));
+  EXPECT_ERROR_HAS(msg, "not valid JSON");
+  EXPECT_ERROR_HAS(msg, "unit.json");
+}
+
+TEST_F(ModelLoader, ConfigFieldMissingOrOfTheWrongType) {
+  TinyModel t;
+  t.header["config"]["motion_net"].erase("enc_widths");
+  std::string msg = error_of(t.write(dir_));
+  EXPECT_ERROR_HAS(msg, "config.motion_net.enc_widths: field is missing");
+  TinyModel u;
+  u.header["config"]["detector"]["widths"] = "wide";
+  msg = error_of(u.write(dir_));
+  EXPECT_ERROR_HAS(msg, "config.detector.widths: expected an array of 5 integers");
+  TinyModel v;
+  v.header["config"]["window"]["n_scans"] = 2.5;
+  msg = error_of(v.write(dir_));
+  EXPECT_ERROR_HAS(msg, "config.window.n_scans: expected an integer");
+  TinyModel w;
+  w.header["config"]["fusion"]["instance_levels"] = {8, 3};
+  msg = error_of(w.write(dir_));
+  EXPECT_ERROR_HAS(msg, "config.fusion.instance_levels");
+  TinyModel x;
+  x.header.erase("bn_eps");
+  msg = error_of(x.write(dir_));
+  EXPECT_ERROR_HAS(msg, "bn_eps: field is missing");
+  TinyModel y;
+  y.header["config"]["detector"]["peak_kernel"] = 2;
+  msg = error_of(y.write(dir_));
+  EXPECT_ERROR_HAS(msg, "config.detector.peak_kernel: must be odd");
+}
+
+TEST_F(ModelLoader, NonFiniteWeightAndBadOffsets) {
+  TinyModel t;
+  t.values["detector.head.heatmap.bias"][1] = NAN;
+  std::string msg = error_of(t.write(dir_));
+  EXPECT_ERROR_HAS(msg, "'detector.head.heatmap.bias' holds a non-finite value at flat index 1");
+  // a header whose offsets point past the data
+  TinyModel u;
+  const std::string path = u.write(dir_);
+  const fs::path st = dir_ / "unit.safetensors";
+  std::ifstream in(st, std::ios::binary);
+  std::string bytes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  in.close();
+  uint64_t n = 0;
+  for (int i = 7; i >= 0; --i) n = (n << 8) | static_cast<unsigned char>(bytes[static_cast<size_t>(i)]);
+  json h = json::parse(bytes.substr(8, n));
+  h["fusion.final.bn.bias"]["data_offsets"] = {0, 1u << 30};
+  std::string hs = h.dump();
+  std::ofstream out(st, std::ios::binary);
+  const uint64_t m = hs.size();
+  for (int i = 0; i < 8; ++i) out.put(static_cast<char>((m >> (8 * i)) & 0xff));
+  out << hs << bytes.substr(8 + n);
+  out.close();
+  msg = error_of(path);
+  EXPECT_ERROR_HAS(msg, "'fusion.final.bn.bias': data_offsets");
+}
+
+TEST_F(ModelLoader, MotionNetOnlyModelNeedsNoDetectorTensors) {
+  json cfg = tiny_config();
+  cfg["detector"] = {{"enabled", false}};
+  cfg["fusion"] = {{"enabled", false}};
+  TinyModel t(tiny_config());
+  // manifest and tensors of MotionNet only
+  for (auto it = t.shapes.begin(); it != t.shapes.end();) {
+    if (it->first.rfind("motion_net.", 0) != 0) {
+      t.values.erase(it->first);
+      t.header["tensors"].erase(it->first);
+      it = t.shapes.erase(it);
+    } else {
+      ++it;
+    }
+  }
+  t.header["config"] = cfg;
+  const Model m(t.write(dir_));
+  EXPECT_FALSE(m.config().detector.enabled);
+  EXPECT_TRUE(m.info().class_names.empty());
+  ThreadPool pool(1);
+  Network net(m, &pool);
+  Window w;
+  w.points = PointsXYZI::Random(200, 4) * 5.0f;
+  w.t.assign(200, 0);
+  for (int i = 100; i < 200; ++i) w.t[static_cast<size_t>(i)] = -1;
+  w.n_current = 100;
+  const NetworkOutput out = net.forward(w);
+  EXPECT_EQ(out.logits.rows(), 100);
+  EXPECT_TRUE(out.boxes.empty());
+  EXPECT_EQ(out.logits, out.motion_logits);
+}
+
+TEST_F(ModelLoader, NetworkRunsAndDoesNotDependOnTheThreadCount) {
+  TinyModel t;
+  const Model m(t.write(dir_));
+  // a small street-like window: a ground plane and a box of points, two scans
+  std::mt19937 rng(3);
+  std::uniform_real_distribution<float> u(-1.f, 1.f);
+  Window w;
+  const int n = 4000;
+  w.points.resize(n, 4);
+  w.t.resize(n);
+  for (int i = 0; i < n; ++i) {
+    const bool object = i % 4 == 0;
+    w.points(i, 0) = object ? 5 + u(rng) : 15 * u(rng);
+    w.points(i, 1) = object ? 3 + 0.5f * u(rng) : 15 * u(rng);
+    w.points(i, 2) = object ? -1 + 0.7f * u(rng) : -1.7f + 0.05f * u(rng);
+    w.points(i, 3) = 0.5f + 0.5f * u(rng);
+    w.t[static_cast<size_t>(i)] = i < n / 2 ? 0 : -1;
+  }
+  w.points(7, 0) = 35;  // outside the detection range: logits 0, 0, 0
+  w.n_current = n / 2;
+  w.scans = 2;
+  ThreadPool one(1), two(2);
+  Network a(m, &one), b(m, &two);
+  const NetworkOutput r1 = a.forward(w), r2 = b.forward(w);
+  EXPECT_EQ(r1.logits.rows(), n / 2);
+  EXPECT_EQ(r1.logits, r2.logits);
+  EXPECT_EQ(r1.motion_logits, r2.motion_logits);
+  EXPECT_EQ(r1.detections.size(), r2.detections.size());
+  EXPECT_EQ(r1.logits.row(7), Eigen::RowVector3f::Zero());
+  EXPECT_NE(r1.logits.row(8), Eigen::RowVector3f::Zero());
+  for (size_t k = 0; k < r1.boxes.size(); ++k) {
+    EXPECT_EQ(r1.detections.boxes[k], r2.detections.boxes[k]);
+    EXPECT_FALSE(r1.boxes[k].moving);
+    EXPECT_DOUBLE_EQ(r1.boxes[k].center.x(), r1.detections.boxes[k][0]);
+  }
+  // the trace holds every stage
+  NetworkTrace trace;
+  a.forward(w, &trace);
+  for (const char* name : {"input.coords4d", "motion_net.out.feats", "detector.input.feats", "detector.bev",
+                           "detector.head.1", "fusion.classifier.feats"})
+    EXPECT_TRUE(trace.tensors.count(name)) << name;
+}
+
+}  // namespace
+}  // namespace insmos
