@@ -1,0 +1,35 @@
+"""Fixtures of the C++-core end-to-end tests (insmos_offline against train.py predict, the Segmenter
+gtests with a model): the built binaries and the test data, made once per session."""
+from __future__ import annotations
+
+import pytest
+
+from e2e_core_harness import TRAIN, find_binary, make_lively_model, missing_binary_reason, run_checked
+
+
+@pytest.fixture(scope="session")
+def offline_bin():
+    path = find_binary("insmos_offline")
+    if path is None:
+        pytest.skip(missing_binary_reason("insmos_offline"))
+    return path
+
+
+@pytest.fixture(scope="session")
+def core_tests_bin():
+    path = find_binary("insmos_core_tests")
+    if path is None:
+        pytest.skip(missing_binary_reason("insmos_core_tests"))
+    return path
+
+
+@pytest.fixture(scope="session")
+def core_data(tmp_path_factory):
+    """10 simulated 32-beam scans (~46k points each), an untrained tiny model and a 'lively' one."""
+    root = tmp_path_factory.mktemp("insmos_e2e_core")
+    run_checked(TRAIN + ["simulate", "--out", root / "sim", "--scans", "10", "--sensor", "vlp32", "--seed", "3",
+                         "--quiet"], timeout=900)
+    run_checked(TRAIN + ["init", "--config", "tiny", "--out", root / "model" / "tiny.json"], timeout=600)
+    lively = make_lively_model(root / "model" / "lively.json")
+    return dict(root=root, sequence=root / "sim" / "sequences" / "00", tiny=root / "model" / "tiny.json",
+                lively=lively)

@@ -1,0 +1,130 @@
+"""insmos_offline (the C++ core) against `train.py predict` (the PyTorch reference): the same model,
+the same simulated sequence, refinement on and off.
+
+What must agree, and why these tolerances:
+* labels: the same on >= 99.9 % of all points. Both sides compute the network in float32, but not
+  in the same order of additions, so a logit pair that is within float rounding of a tie, or a
+  point within an ulp of a voxel boundary after the float alignment, may come out differently;
+  anything systematic (a wrong window, scatter, argmax tie rule, refinement rule) costs far more
+  than 0.1 %. (On this data they agree on every point.)
+* boxes: the same number in every scan, the same class, moving state and order; centres and sizes
+  within 1e-3 m, headings within 1e-3 rad, scores within 1e-4. The float32 error of a centre 60 m
+  out is ~5e-6 m and the files have 6 decimals, so 1e-3 m leaves room for rounding only, while any
+  mistake in decoding (a cell off, a swapped axis) moves a box by >= 0.1 m.
+"""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from e2e_core_harness import TRAIN, run_checked
+
+LABEL_AGREEMENT = 0.999
+CENTRE_TOL, SIZE_TOL, YAW_TOL, SCORE_TOL = 1e-3, 1e-3, 1e-3, 1e-4
+
+
+def read_boxes(path: Path) -> list[list[str]]:
+    return [line.split() for line in path.read_text().splitlines() if line.strip()]
+
+
+def compare(cpp: Path, py: Path, scans: list[str]) -> dict:
+    total = same = 0
+    worst = dict(centre=0.0, size=0.0, yaw=0.0, score=0.0)
+    n_boxes = n_moving_boxes = 0
+    for frame in scans:
+        a = np.fromfile(cpp / "predictions" / f"{frame}.label", np.uint32)
+        b = np.fromfile(py / "predictions" / f"{frame}.label", np.uint32)
+        assert len(a) == len(b), f"{frame}: {len(a)} C++ labels, {len(b)} PyTorch labels"
+        assert set(np.unique(a)) <= {9, 251}, f"{frame}: labels other than 9/251 {np.unique(a)}"
+        total += len(a)
+        same += int((a == b).sum())
+        ba, bb = read_boxes(cpp / "boxes" / f"{frame}.txt"), read_boxes(py / "boxes" / f"{frame}.txt")
+        assert len(ba) == len(bb), f"{frame}: {len(ba)} C++ boxes, {len(bb)} PyTorch boxes"
+        for k, (x, y) in enumerate(zip(ba, bb)):
+            assert x[0] == y[0], f"{frame} box {k}: class {x[0]} vs {y[0]}"
+            assert x[2] == y[2], f"{frame} box {k}: moving {x[2]} vs {y[2]}"
+            u, v = np.array(x[3:], float), np.array(y[3:], float)
+            worst["centre"] = max(worst["centre"], float(np.abs(u[:3] - v[:3]).max()))
+            worst["size"] = max(worst["size"], float(np.abs(u[3:6] - v[3:6]).max()))
+            worst["yaw"] = max(worst["yaw"], abs(math.remainder(u[6] - v[6], 2 * math.pi)))
+            worst["score"] = max(worst["score"], abs(float(x[1]) - float(y[1])))
+            n_boxes += 1
+            n_moving_boxes += x[2] == "1"
+    return dict(agreement=same / total, points=total, boxes=n_boxes, moving_boxes=n_moving_boxes, **worst)
+
+
+@pytest.mark.slow  # a PyTorch run over 10 scans: 1-3 min on 2 shared cores
+@pytest.mark.parametrize("refine", [True, False], ids=["refine", "no-refine"])
+def test_offline_matches_train_py_predict(offline_bin, core_data, tmp_path, refine):
+    seq, model = core_data["sequence"], core_data["lively"]
+    flag = [] if refine else ["--no-refine"]
+    run_checked([offline_bin, "--model", model, "--sequence", seq, "--out", tmp_path / "cpp", "--threads", "2",
+                 "--quiet", *flag], timeout=900)
+    run_checked(TRAIN + ["predict", "--model", model, "--sequence", seq, "--out", tmp_path / "py", "--threads", "2",
+                         "--quiet", *flag], timeout=1800)
+    scans = sorted(p.stem for p in (seq / "velodyne").glob("*.bin"))
+    r = compare(tmp_path / "cpp", tmp_path / "py", scans)
+    print(f"\nrefine={refine}: labels agree on {r['agreement']:.6%} of {r['points']} points; {r['boxes']} boxes "
+          f"({r['moving_boxes']} moving); worst centre {r['centre']:.2e} m, size {r['size']:.2e} m, "
+          f"yaw {r['yaw']:.2e} rad, score {r['score']:.2e}")
+    assert r["agreement"] >= LABEL_AGREEMENT
+    assert r["boxes"] > 0, "the lively model found no box: the box comparison would be empty"
+    if refine:
+        assert r["moving_boxes"] > 0, "no moving box: the refinement was not exercised"
+    else:
+        assert r["moving_boxes"] == 0
+    assert r["centre"] <= CENTRE_TOL and r["size"] <= SIZE_TOL
+    assert r["yaw"] <= YAW_TOL and r["score"] <= SCORE_TOL
+
+
+def test_refinement_changes_labels_on_this_data(offline_bin, core_data, tmp_path):
+    """The refinement really changes some labels here (else the refine/no-refine pair above would
+    test the same thing twice)."""
+    seq, model = core_data["sequence"], core_data["lively"]
+    for name, flag in (("on", []), ("off", ["--no-refine"])):
+        run_checked([offline_bin, "--model", model, "--sequence", seq, "--out", tmp_path / name, "--quiet", *flag],
+                    timeout=900)
+    changed = sum(int((np.fromfile(p, np.uint32) != np.fromfile(tmp_path / "off" / "predictions" / p.name,
+                                                                 np.uint32)).sum())
+                  for p in (tmp_path / "on" / "predictions").glob("*.label"))
+    assert changed > 0
+
+
+def test_offline_errors_exit_2(offline_bin, core_data, tmp_path):
+    import subprocess
+
+    seq, model = core_data["sequence"], core_data["tiny"]
+    bad_json = tmp_path / "bad.json"
+    bad_json.write_text("{}")
+    cases = {
+        "missing model": ["--model", tmp_path / "none.json", "--sequence", seq, "--out", tmp_path / "o"],
+        "bad model": ["--model", bad_json, "--sequence", seq, "--out", tmp_path / "o"],
+        "bad sequence": ["--model", model, "--sequence", tmp_path / "nothing", "--out", tmp_path / "o"],
+        "no --out": ["--model", model, "--sequence", seq],
+        "unknown flag": ["--model", model, "--sequence", seq, "--out", tmp_path / "o", "--frobnicate"],
+        "first out of range": ["--model", model, "--sequence", seq, "--out", tmp_path / "o", "--first", "99"],
+    }
+    for name, args in cases.items():
+        proc = subprocess.run([str(offline_bin), *map(str, args)], capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 2, f"{name}: exit {proc.returncode}\n{proc.stderr}"
+        assert "insmos_offline:" in proc.stderr, f"{name}: {proc.stderr}"
+
+
+def test_offline_timing_json(offline_bin, core_data, tmp_path):
+    import json
+
+    seq, model = core_data["sequence"], core_data["tiny"]
+    run_checked([offline_bin, "--model", model, "--sequence", seq, "--out", tmp_path / "o", "--first", "2",
+                 "--last", "5", "--quiet"], timeout=600)
+    t = json.loads((tmp_path / "o" / "timing.json").read_text())
+    assert [s["frame"] for s in t["scans"]] == ["000002", "000003", "000004", "000005"]
+    assert [s["window_scans"] for s in t["scans"]] == [1, 2, 3, 4]  # tiny: N = 4, the run starts at scan 2
+    for s in t["scans"]:
+        for key in ("window", "motion_net", "detector", "fusion", "network", "refinement", "total"):
+            assert s[key] >= 0
+        assert s["points"] > 40000
+    assert set(t["median_ms"]) >= {"window", "network", "refinement", "total"}
+    assert sorted(p.name for p in (tmp_path / "o" / "predictions").iterdir()) == [f"00000{i}.label" for i in range(2, 6)]
