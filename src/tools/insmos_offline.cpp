@@ -205,7 +205,7 @@ int run(const Args& args) {
   // ---- the scans
   const std::size_t total = last >= first ? static_cast<std::size_t>(last - first + 1) : 0;
   Progress progress(total, args.progress_every, args.quiet, seq.dir.filename().string());
-  nlohmann::json scans = nlohmann::json::array();
+  nlohmann::ordered_json scans = nlohmann::ordered_json::array();
   std::vector<double> window_ms, motion_ms, detector_ms, fusion_ms, network_ms, refinement_ms, total_ms, read_ms;
   std::size_t done = 0;
   for (long i = first; i <= last; ++i) {
@@ -221,7 +221,7 @@ int run(const Args& args) {
     window_ms.push_back(t.window), motion_ms.push_back(t.motion_net), detector_ms.push_back(t.detector);
     fusion_ms.push_back(t.fusion), network_ms.push_back(t.network()), refinement_ms.push_back(t.refinement);
     total_ms.push_back(t.total);
-    nlohmann::json stages = nlohmann::json::object();
+    nlohmann::ordered_json stages = nlohmann::ordered_json::object();
     for (const auto& [name, ms] : r.network_stages) stages[name] = round3(ms);
     scans.push_back({{"frame", frame},
                      {"points", r.moving.size()},
@@ -242,19 +242,23 @@ int run(const Args& args) {
     progress.update(done, frame, t.total, median(total_ms));
   }
 
-  nlohmann::json medians = {{"window", median(window_ms)},         {"motion_net", median(motion_ms)},
-                            {"detector", median(detector_ms)},     {"fusion", median(fusion_ms)},
-                            {"network", median(network_ms)},       {"refinement", median(refinement_ms)},
-                            {"total", median(total_ms)},           {"read_scan", median(read_ms)}};
-  nlohmann::json summary = {{"implementation", "c++"},
+  nlohmann::ordered_json medians = {{"window", round3(median(window_ms))},
+                                    {"motion_net", round3(median(motion_ms))},
+                                    {"detector", round3(median(detector_ms))},
+                                    {"fusion", round3(median(fusion_ms))},
+                                    {"network", round3(median(network_ms))},
+                                    {"refinement", round3(median(refinement_ms))},
+                                    {"total", round3(median(total_ms))},
+                                    {"read_scan", round3(median(read_ms))}};
+  nlohmann::ordered_json summary = {{"implementation", "c++"},
                             {"model", args.model},
                             {"sequence", args.sequence},
                             {"refine", args.refine},
                             {"threads", segmenter->num_threads()},
                             {"n_scans", segmenter->n_scans()},
                             {"scans", scans},
-                            {"median_ms", total ? medians : nlohmann::json(nullptr)},
-                            {"median_total_ms", total ? nlohmann::json(median(total_ms)) : nlohmann::json(nullptr)}};
+                            {"median_ms", total ? medians : nlohmann::ordered_json(nullptr)},
+                            {"median_total_ms", total ? nlohmann::ordered_json(median(total_ms)) : nlohmann::ordered_json(nullptr)}};
   {
     const fs::path path = out_dir / "timing.json";
     std::ofstream out(path);
