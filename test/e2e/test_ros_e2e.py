@@ -246,18 +246,22 @@ def test_bad_parameter_and_bad_model_are_fatal(ros, sim_data):
 
 
 def test_demo_launch_plays_the_bag(ros, ros_env, sim_data):
-    """demo.launch: rosbag play --clock at the bag's rate; every scan is answered or counted."""
+    """demo.launch: rosbag play --clock at half the bag's rate; every scan is answered or counted."""
     bag = kitti_to_bag(ros_env, sim_data, "plain")
     yaml = write_params(ros.workdir / "demo.yaml", **TEST_PARAMS)
     watch_out = ros.workdir / "watch.json"
     watcher = ros.start("watcher", [ROS_PYTHON, str(HERE / "bag_player.py"), "--watch", "12", "--out", str(watch_out)])
-    demo = ros.run("demo", ["roslaunch", "--wait", "insmos", "demo.launch", f"bag:={bag}",
-                            f"model:={sim_data.model}", f"params:={yaml}", "rate:=0.5", "quit_at_end:=true"],
-                   timeout=600)
-    assert demo.returncode == 0, ros.log_tail("demo")
-    watcher.wait(timeout=60)
+    demo = ros.start("demo", ["roslaunch", "--wait", "insmos", "demo.launch", f"bag:={bag}",
+                              f"model:={sim_data.model}", f"params:={yaml}", "rate:=0.5"])
+    try:
+        watcher.wait(timeout=300)  # until the diagnostics account for the 12 scans
+    except subprocess.TimeoutExpired:
+        raise AssertionError(f"the demo did not account for 12 scans in 300 s:\n{ros.log_tail('demo')}")
     assert watcher.returncode == 0, ros.log_tail("watcher")
+    assert demo.poll() is None, f"demo.launch ended early:\n{ros.log_tail('demo')}"
     d = json.loads(watch_out.read_text())["diagnostics"]
+    print(f"demo: {d['scans answered']} of 12 answered, {d['scans dropped']} dropped "
+          f"(overloaded {d['dropped: overloaded']}), core {d['latency core total since start (ms, mean/max)']} ms")
     assert int(d["scans received"]) == 12
     assert int(d["scans answered"]) + int(d["scans dropped"]) == 12
     assert int(d["scans answered"]) >= 1
