@@ -11,6 +11,7 @@
 #include "insmos/dense_conv.hpp"
 #include "insmos/model.hpp"
 #include "insmos/network.hpp"  // Logits, NetworkTrace
+#include "insmos/padded_conv.hpp"
 #include "insmos/sparse_conv.hpp"
 
 namespace insmos {
@@ -28,7 +29,6 @@ struct DetectorOutput {
   DenseTensor bev;                   // (C · Z, Y, X), channel = c · Z + z
   DenseTensor head;                  // (n_classes + 8, 2Y, 2X): heatmap logits, then the box code
   Detections detections;
-  double encoder_ms = 0, bev_ms = 0, backbone_ms = 0, head_ms = 0, decode_ms = 0;
 };
 
 /// Integer cells floor((p − min) / voxel) in float32 and whether they lie in the grid.
@@ -54,14 +54,14 @@ class Detector {
                          ThreadPool* pool = nullptr) const;
 
   /// Encoder, BEV, backbone, head, decoding. Records detector.encoder.*, detector.bev,
-  /// detector.backbone, detector.head.{0,1} in `trace`.
-  DetectorOutput forward(const SparseTensor& x, NetworkTrace* trace = nullptr) const;
+  /// detector.backbone, detector.head.{0,1} in `trace`, the stage times in `marks`.
+  DetectorOutput forward(const SparseTensor& x, NetworkTrace* trace = nullptr, StageMarks* marks = nullptr) const;
 
  private:
   DetectorConfig cfg_;
   Kernel k3_, conv_out_kernel_;
-  ConvWeight conv_input_, conv1_, conv_out_;
-  std::array<std::array<ConvWeight, 3>, 3> stages_;  // conv2..conv4: down, subm1, subm2
+  PaddedConv conv_input_, conv1_, conv_out_;
+  std::array<std::array<PaddedConv, 3>, 3> stages_;  // conv2..conv4: down, subm1, subm2
   std::vector<Conv2dWeight> bev_convs_;
   ConvTranspose2dWeight bev_up_;
   Conv2dWeight head_;  // heatmap and box 1×1 convs stacked: n_classes + 8 outputs

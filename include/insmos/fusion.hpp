@@ -10,6 +10,7 @@
 #include "insmos/box_ops.hpp"
 #include "insmos/model.hpp"
 #include "insmos/network.hpp"  // NetworkTrace
+#include "insmos/padded_conv.hpp"
 #include "insmos/sparse_conv.hpp"
 
 namespace insmos {
@@ -30,11 +31,11 @@ class Fusion {
   /// x1 (stride 1). Records fusion.inv_out, fuse8, fuse4, fuse2, fuse1, up1, refine, final and
   /// classifier in `trace`.
   SparseTensor forward(const std::vector<SparseTensor>& levels, const Detections& detections,
-                       NetworkTrace* trace = nullptr) const;
+                       NetworkTrace* trace = nullptr, StageMarks* marks = nullptr) const;
 
  private:
   struct UR {
-    ConvWeight conv1, conv2, merge, inverse;
+    PaddedConv conv1, conv2, merge, inverse;
     bool has_inverse = false;
   };
   SparseTensor ur_block(const UR& ur, const SparseTensor& lateral, const SparseTensor& bottom, int target_set) const;
@@ -43,7 +44,7 @@ class Fusion {
   DetectorConfig det_;
   FusionConfig cfg_;
   Kernel k3_, conv_out_kernel_;
-  ConvWeight inv_out_, fuse8_, fuse4_, fuse2_, fuse1_, refine_, final_, classifier_;
+  PaddedConv inv_out_, fuse8_, fuse4_, fuse2_, fuse1_, refine_, final_, classifier_;
   UR up8_, up4_, up2_, up1_;
 };
 

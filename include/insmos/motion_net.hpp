@@ -6,6 +6,7 @@
 #include <vector>
 
 #include "insmos/network.hpp"  // NetworkTrace
+#include "insmos/padded_conv.hpp"
 #include "insmos/sparse_conv.hpp"
 
 namespace insmos {
@@ -24,19 +25,20 @@ class MotionNet {
   explicit MotionNet(const Model& model);
 
   /// The 3 logits (unlabeled, static, moving) per stride-1 site of x. Records motion_net.stem,
-  /// motion_net.down.{0,1,2}, motion_net.up.{0,1,2} and motion_net.out in `trace`.
-  SparseTensor forward(const SparseTensor& x, NetworkTrace* trace = nullptr) const;
+  /// motion_net.down.{0,1,2}, motion_net.up.{0,1,2} and motion_net.out in `trace`, and their
+  /// times in `marks` (building each level's sets and kernel maps apart: NAME.maps).
+  SparseTensor forward(const SparseTensor& x, NetworkTrace* trace = nullptr, StageMarks* marks = nullptr) const;
 
  private:
   struct Block {
-    ConvWeight conv;  // the strided (down) or transposed (up) k2 conv
-    ConvWeight conv1, conv2, shortcut;
+    PaddedConv conv;  // the strided (down) or transposed (up) k2 conv
+    PaddedConv conv1, conv2, shortcut;
     bool has_shortcut = false;
   };
   Kernel stem_kernel_, block_kernel_, down_kernel_;
-  ConvWeight stem_;
+  PaddedConv stem_;
   std::array<Block, 3> down_, up_;
-  ConvWeight out_;
+  PaddedConv out_;
 };
 
 }  // namespace insmos

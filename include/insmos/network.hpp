@@ -25,6 +25,23 @@ class ThreadPool;  // thread_pool.hpp
 
 using Logits = Eigen::Matrix<float, Eigen::Dynamic, 3, Eigen::RowMajor>;
 
+/// Milliseconds per stage, in run order; the entries are disjoint (they add up to the pass).
+using StageTimes = std::vector<std::pair<std::string, double>>;
+
+/// Stage boundaries: mark(name) appends the wall time (steady clock) and the process CPU time
+/// (all threads) since the previous mark (or the construction) to the lists given (either may
+/// be null).
+class StageMarks {
+ public:
+  StageMarks(StageTimes* wall, StageTimes* cpu);
+  void mark(const std::string& name);
+  bool active() const { return wall_ || cpu_; }
+
+ private:
+  StageTimes *wall_, *cpu_;
+  double last_wall_ = 0, last_cpu_ = 0;
+};
+
 /// What one forward pass gives for the current scan's valid points.
 struct NetworkOutput {
   Logits motion_logits;     // MotionNet's (unlabeled, static, moving) per current point
@@ -33,8 +50,13 @@ struct NetworkOutput {
   Detections detections;    // the same boxes in double precision, labels as ints (NMS order)
   double input_ms = 0;      // 4D quantisation + voxelisation of the window (forward(Window) only)
   double motion_net_ms = 0, detector_ms = 0, fusion_ms = 0;
-  /// Finer stages in run order ("motion_net.maps+convs", "detector.encoder", …), milliseconds.
-  std::vector<std::pair<std::string, double>> stage_ms;
+  /// Finer stages in run order, disjoint ("input", "motion_net.stem", "motion_net.down.0", …,
+  /// "detector.voxelize", "detector.encoder", …, "fusion.up8", …), milliseconds. A sparse layer's
+  /// time includes building its coordinate sets and kernel maps when it is the first to need them.
+  StageTimes stage_ms;
+  /// The same stages in process CPU time (every thread of the process; with one thread, the work
+  /// of the stage even on a busy machine).
+  StageTimes stage_cpu_ms;
 };
 
 /// The network's input after quantisation: the unique 4D sites of the window and, for the current

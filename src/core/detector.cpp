@@ -3,20 +3,11 @@
 #include "insmos/detector.hpp"
 
 #include <algorithm>
-#include <chrono>
 #include <cmath>
 #include <limits>
 #include <numeric>
 
 namespace insmos {
-
-namespace {
-
-double ms_since(std::chrono::steady_clock::time_point t0) {
-  return std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count();
-}
-
-}  // namespace
 
 void voxel_cell(const float* xyz, const std::array<float, 3>& lo, float voxel, const Vec4i& grid, int32_t* cell,
                 bool* inside) {
@@ -139,15 +130,15 @@ Detector::Detector(const Model& model) : cfg_(model.config().detector) {
   k3_ = Kernel::cube(3, 3);
   conv_out_kernel_ = Kernel::make(3, Vec4i{1, 1, 3, 1}, Vec4i{0, 0, 0, 0});
   const std::string e = "detector.encoder.";
-  conv_input_ = model.sparse_conv_bn(e + "conv_input", eps);
-  conv1_ = model.sparse_conv_bn(e + "conv1", eps);
+  conv_input_ = pad_conv(model.sparse_conv_bn(e + "conv_input", eps));
+  conv1_ = pad_conv(model.sparse_conv_bn(e + "conv1", eps));
   for (size_t s = 0; s < 3; ++s) {
     const std::string p = e + "conv" + std::to_string(s + 2);
-    stages_[s][0] = model.sparse_conv_bn(p + ".down", eps);
-    stages_[s][1] = model.sparse_conv_bn(p + ".subm1", eps);
-    stages_[s][2] = model.sparse_conv_bn(p + ".subm2", eps);
+    stages_[s][0] = pad_conv(model.sparse_conv_bn(p + ".down", eps));
+    stages_[s][1] = pad_conv(model.sparse_conv_bn(p + ".subm1", eps));
+    stages_[s][2] = pad_conv(model.sparse_conv_bn(p + ".subm2", eps));
   }
-  conv_out_ = model.sparse_conv_bn(e + "conv_out", eps);
+  conv_out_ = pad_conv(model.sparse_conv_bn(e + "conv_out", eps));
   for (int i = 0; i <= cfg_.bev_layers; ++i) {
     const std::string p = "detector.backbone.convs." + std::to_string(i);
     bev_convs_.push_back(model.conv2d(p + ".0", false, p + ".1", eps));
@@ -200,11 +191,13 @@ DetectorInput Detector::voxelize(CoordinateManager& m, const PointsXYZI& points,
   return out;
 }
 
-DetectorOutput Detector::forward(const SparseTensor& x, NetworkTrace* trace) const {
+DetectorOutput Detector::forward(const SparseTensor& x, NetworkTrace* trace, StageMarks* marks) const {
   const Epilogue relu{true, nullptr};
   const Vec4i s2{2, 2, 2, 1};
   DetectorOutput out;
-  auto t0 = std::chrono::steady_clock::now();
+  auto mark = [&](const std::string& name) {
+    if (marks) marks->mark(name);
+  };
   SparseTensor y = subm_conv(x, k3_, conv_input_, relu);
   if (trace) trace->add_sparse("detector.encoder.conv_input", y);
   y = subm_conv(y, k3_, conv1_, relu);
@@ -220,14 +213,12 @@ DetectorOutput Detector::forward(const SparseTensor& x, NetworkTrace* trace) con
   y = strided_conv(out.levels.back(), conv_out_kernel_, Vec4i{1, 1, 2, 1}, conv_out_, relu);
   if (trace) trace->add_sparse("detector.encoder.conv_out", y);
   out.levels.push_back(y);
-  out.encoder_ms = ms_since(t0);
+  mark("detector.encoder");
 
-  t0 = std::chrono::steady_clock::now();
   out.bev = to_bev(out.levels.back());
   if (trace) trace->add_dense("detector.bev", out.bev);
-  out.bev_ms = ms_since(t0);
+  mark("detector.bev");
 
-  t0 = std::chrono::steady_clock::now();
   ThreadPool* pool = x.manager->pool();
   DenseTensor a = conv2d(out.bev, bev_convs_[0], 1, true, pool), b;
   for (size_t i = 1; i < bev_convs_.size(); ++i) {
@@ -236,19 +227,17 @@ DetectorOutput Detector::forward(const SparseTensor& x, NetworkTrace* trace) con
   }
   DenseTensor features = conv_transpose2d(a, bev_up_, true, pool);
   if (trace) trace->add_dense("detector.backbone", features);
-  out.backbone_ms = ms_since(t0);
+  mark("detector.backbone");
 
-  t0 = std::chrono::steady_clock::now();
   out.head = conv2d(features, head_, 0, false, pool);
   if (trace) {
     trace->add_dense("detector.head.0", out.head, 0, cfg_.n_classes());
     trace->add_dense("detector.head.1", out.head, cfg_.n_classes(), 8);
   }
-  out.head_ms = ms_since(t0);
+  mark("detector.head");
 
-  t0 = std::chrono::steady_clock::now();
   out.detections = decode_heads(out.head, cfg_.n_classes(), cfg_);
-  out.decode_ms = ms_since(t0);
+  mark("detector.decode");
   return out;
 }
 

@@ -31,7 +31,7 @@ Fusion::Fusion(const Model& model) : det_(model.config().detector), cfg_(model.c
   const double eps = model.bn_eps().fusion;
   k3_ = Kernel::cube(3, 3);
   conv_out_kernel_ = Kernel::make(3, Vec4i{1, 1, 3, 1}, Vec4i{0, 0, 0, 0});
-  auto conv = [&](const std::string& p) { return model.sparse_conv_bn("fusion." + p, eps); };
+  auto conv = [&](const std::string& p) { return pad_conv(model.sparse_conv_bn("fusion." + p, eps)); };
   auto ur = [&](const std::string& p, bool inverse) {
     UR u;
     u.conv1 = conv(p + ".transform.conv1");
@@ -52,7 +52,7 @@ Fusion::Fusion(const Model& model) : det_(model.config().detector), cfg_(model.c
   up1_ = ur("up1", false);
   refine_ = conv("refine");
   final_ = conv("final");
-  classifier_ = model.sparse_linear("fusion.classifier");
+  classifier_ = pad_conv(model.sparse_linear("fusion.classifier"));
 }
 
 SparseTensor Fusion::ur_block(const UR& ur, const SparseTensor& lateral, const SparseTensor& bottom,
@@ -78,23 +78,31 @@ SparseTensor Fusion::with_instances(const SparseTensor& x, int stride, const Det
   return x.replace(concat_features({&x.feats, &oh}));
 }
 
-SparseTensor Fusion::forward(const std::vector<SparseTensor>& levels, const Detections& det, NetworkTrace* trace) const {
+SparseTensor Fusion::forward(const std::vector<SparseTensor>& levels, const Detections& det, NetworkTrace* trace,
+                             StageMarks* marks) const {
   if (levels.size() != 5) throw std::invalid_argument("Fusion::forward needs the 5 encoder levels");
   const SparseTensor &x1 = levels[0], &x2 = levels[1], &x4 = levels[2], &x8 = levels[3], &x_out = levels[4];
   const Epilogue relu{true, nullptr};
+  auto mark = [&](const std::string& name) {
+    if (marks) marks->mark(name);
+  };
   SparseTensor y8 = transposed_conv(x_out, x8.set_id, conv_out_kernel_, inv_out_, relu);
   if (trace) trace->add_sparse("fusion.inv_out", y8);
   y8 = subm_conv(with_instances(y8, 8, det, nullptr), k3_, fuse8_, relu);
   if (trace) trace->add_sparse("fusion.fuse8", y8);
+  mark("fusion.level8");
   SparseTensor y4 = subm_conv(with_instances(ur_block(up8_, y8, y8, x4.set_id), 4, det, nullptr), k3_, fuse4_, relu);
   if (trace) trace->add_sparse("fusion.fuse4", y4);
+  mark("fusion.up8+fuse4");
   SparseTensor y2 = subm_conv(with_instances(ur_block(up4_, x4, y4, x2.set_id), 2, det, nullptr), k3_, fuse2_, relu);
   if (trace) trace->add_sparse("fusion.fuse2", y2);
+  mark("fusion.up4+fuse2");
   // the stride-1 one-hot is used twice (fuse1, final) on the same sites: computed once
   FeatureMatrix onehot1;
   if (cfg_.has_level(1)) onehot1 = instance_onehot(x1, det, det_);
   SparseTensor y1 = subm_conv(with_instances(ur_block(up2_, x2, y2, x1.set_id), 1, det, &onehot1), k3_, fuse1_, relu);
   if (trace) trace->add_sparse("fusion.fuse1", y1);
+  mark("fusion.up2+fuse1");
   SparseTensor z = ur_block(up1_, x1, y1, -1);
   if (trace) trace->add_sparse("fusion.up1", z);
   z = subm_conv(z, k3_, refine_, relu);
@@ -103,6 +111,7 @@ SparseTensor Fusion::forward(const std::vector<SparseTensor>& levels, const Dete
   if (trace) trace->add_sparse("fusion.final", z);
   SparseTensor logits = linear(z, classifier_);
   if (trace) trace->add_sparse("fusion.classifier", logits);
+  mark("fusion.up1+final");
   return logits;
 }
 

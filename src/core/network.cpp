@@ -3,6 +3,7 @@
 
 #include <chrono>
 #include <cmath>
+#include <ctime>
 #include <optional>
 
 #include "insmos/detector.hpp"
@@ -29,7 +30,30 @@ Box to_box(const BoxParams& b, int label, double score) {
   return box;
 }
 
+double process_cpu_ms() {
+  timespec ts{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
+  return 1e3 * static_cast<double>(ts.tv_sec) + 1e-6 * static_cast<double>(ts.tv_nsec);
+}
+
+double wall_ms() { return std::chrono::duration<double, std::milli>(Clock::now().time_since_epoch()).count(); }
+
 }  // namespace
+
+// ---------------------------------------------------------------- stage marks
+StageMarks::StageMarks(StageTimes* wall, StageTimes* cpu)
+    : wall_(wall), cpu_(cpu), last_wall_(wall_ms()), last_cpu_(cpu ? process_cpu_ms() : 0) {}
+
+void StageMarks::mark(const std::string& name) {
+  const double w = wall_ms();
+  if (wall_) wall_->emplace_back(name, w - last_wall_);
+  last_wall_ = w;
+  if (cpu_) {
+    const double c = process_cpu_ms();
+    cpu_->emplace_back(name, c - last_cpu_);
+    last_cpu_ = c;
+  }
+}
 
 // ---------------------------------------------------------------- the trace
 void NetworkTrace::add_sparse(const std::string& name, const SparseTensor& x) {
@@ -114,22 +138,24 @@ struct Network::Impl {
       trace->add_ints("input.point_site4d", in.point_site4d, {n});
       trace->add_matrix("input.points", in.points.data(), n, 4);
     }
+    StageMarks marks(&out.stage_ms, &out.stage_cpu_ms);
     // ---- MotionNet (its coordinate sets and maps are dropped before the detector runs)
     auto t0 = Clock::now();
     out.motion_logits.resize(n, 3);
     {
       CoordinateManager m4(pool);
       const SparseTensor x = window_tensor(m4, in.coords4d);
-      const SparseTensor logits = motion_net.forward(x, trace);
+      marks.mark("motion_net.input");
+      const SparseTensor logits = motion_net.forward(x, trace, &marks);
       const int64_t sites = logits.size();
       for (int64_t i = 0; i < n; ++i) {
         const int32_t s = in.point_site4d[static_cast<size_t>(i)];
         if (s < 0 || s >= sites) throw std::out_of_range("Network::forward: point_site4d out of range");
         out.motion_logits.row(i) = logits.feats.row(s);
       }
-    }
+    }  // the 4D sets and maps are freed here
+    marks.mark("motion_net.gather+free");
     out.motion_net_ms = ms_since(t0);
-    out.stage_ms.emplace_back("motion_net", out.motion_net_ms);
     if (trace) trace->add_matrix("motion.point_logits", out.motion_logits.data(), n, 3);
     if (!detector) {
       out.logits = out.motion_logits;
@@ -138,37 +164,31 @@ struct Network::Impl {
     // ---- detector
     t0 = Clock::now();
     CoordinateManager m3(pool);
-    auto tv = Clock::now();
     DetectorInput din = detector->voxelize(m3, in.points, out.motion_logits, pool);
-    out.stage_ms.emplace_back("detector.voxelize", ms_since(tv));
     if (trace) {
       trace->add_sparse("detector.input", din.x);
       trace->add_ints("detector.point_voxel", din.point_voxel, {n});
     }
-    DetectorOutput dout = detector->forward(din.x, trace);
-    out.detector_ms = ms_since(t0);
-    out.stage_ms.emplace_back("detector.encoder", dout.encoder_ms);
-    out.stage_ms.emplace_back("detector.bev", dout.bev_ms);
-    out.stage_ms.emplace_back("detector.backbone", dout.backbone_ms);
-    out.stage_ms.emplace_back("detector.head", dout.head_ms);
-    out.stage_ms.emplace_back("detector.decode", dout.decode_ms);
+    marks.mark("detector.voxelize");
+    DetectorOutput dout = detector->forward(din.x, trace, &marks);
     out.detections = std::move(dout.detections);
     for (size_t k = 0; k < out.detections.size(); ++k)
       out.boxes.push_back(to_box(out.detections.boxes[k], out.detections.labels[k], out.detections.scores[k]));
+    out.detector_ms = ms_since(t0);
     if (!fusion) {
       out.logits = out.motion_logits;
       return out;
     }
     // ---- fusion
     t0 = Clock::now();
-    const SparseTensor voxel_logits = fusion->forward(dout.levels, out.detections, trace);
+    const SparseTensor voxel_logits = fusion->forward(dout.levels, out.detections, trace, &marks);
     out.logits = Logits::Zero(n, 3);
     for (int64_t i = 0; i < n; ++i) {
       const int32_t v = din.point_voxel[static_cast<size_t>(i)];
       if (v >= 0) out.logits.row(i) = voxel_logits.feats.row(v);
     }
+    marks.mark("fusion.gather");
     out.fusion_ms = ms_since(t0);
-    out.stage_ms.emplace_back("fusion", out.fusion_ms);
     return out;
   }
 };
@@ -180,11 +200,13 @@ NetworkOutput Network::forward(const Window& window) { return forward(window, nu
 
 NetworkOutput Network::forward(const Window& window, NetworkTrace* trace) {
   const auto t0 = Clock::now();
+  const double c0 = process_cpu_ms();
   const NetworkInput in = make_network_input(window, impl_->motion_voxel, impl_->pool);
-  const double input_ms = ms_since(t0);
+  const double input_ms = ms_since(t0), input_cpu = process_cpu_ms() - c0;
   NetworkOutput out = impl_->forward(in, trace);
   out.input_ms = input_ms;
   out.stage_ms.insert(out.stage_ms.begin(), {"input", input_ms});
+  out.stage_cpu_ms.insert(out.stage_cpu_ms.begin(), {"input", input_cpu});
   return out;
 }
 
