@@ -14,9 +14,10 @@ threshold: no box, so decoding, NMS and the instance pyramid would not be tested
 * BatchNorm: random gamma, beta; running statistics from train-mode forwards on other windows
   (momentum None = the plain average of their batch statistics);
 * heatmap bias shifted per class so that about --boxes-per-class cells with above-background
-  logits pass the threshold (empty BEV cells share one background logit, which stays below it);
+  logits pass the threshold (empty BEV cells share one background logit, which stays below it),
+  the threshold placed in the widest gap between those logits;
 * box head rescaled so that every box has a plausible size (about 4 x 2 x 1.6 m, within a factor
-  1.5) near the ground, with any heading.
+  1.5) near the ground, heading within +-51 degrees.
 """
 from __future__ import annotations
 
@@ -81,18 +82,24 @@ def tune_head(model: InsMOS, batch, boxes_per_class: int, gen: torch.Generator) 
         values = heat[c].flatten()
         background = torch.mode(values).values
         dev = torch.sort(values - background, descending=True).values
-        k = min(boxes_per_class, int((dev > 0).sum()) - 1)
-        if k < 1:
+        positive = int((dev > 0).sum())
+        if positive < 2:
             continue
-        cut = 0.5 * float(dev[k - 1] + dev[k])  # between two distinct deviations: no borderline cell
+        # cut at the widest gap between ranks k/2 and 2k (k = boxes_per_class): no cell lies near
+        # the threshold, so float32 rounding differences between C++ and PyTorch cannot flip one
+        lo, hi = max(1, boxes_per_class // 2), min(2 * boxes_per_class, positive - 1)
+        lo = min(lo, hi)
+        gaps = dev[lo - 1:hi] - dev[lo:hi + 1]
+        i = lo + int(torch.argmax(gaps))
+        cut = 0.5 * float(dev[i - 1] + dev[i])
         bias[c] += threshold_logit - (float(background) + cut)
     # every cell's code within centre +- reach: boxes of about 4 x 2 x 1.6 m near the ground,
-    # any heading (sin, cos in [-1, 1])
+    # headings within +-51 degrees with |(sin, cos)| >= 0.8 (atan2 stays well conditioned)
     codes = out["codes"][0].reshape(8, -1)  # (8, H * W)
     median = codes.median(dim=1).values
     spread = (codes - median[:, None]).abs().max(dim=1).values.clamp(min=1e-6)
-    centre = torch.tensor([0.5, 0.5, -1.0, math.log(4.0), math.log(2.0), math.log(1.6), 0.0, 0.0])
-    reach = torch.tensor([0.5, 0.5, 0.8, 0.4, 0.4, 0.3, 1.0, 1.0])
+    centre = torch.tensor([0.5, 0.5, -1.0, math.log(4.0), math.log(2.0), math.log(1.6), 0.0, 1.2])
+    reach = torch.tensor([0.5, 0.5, 0.8, 0.4, 0.4, 0.3, 1.0, 0.4])
     scale = reach / spread
     w, b = det.head.box.weight, det.head.box.bias
     w.mul_(scale[:, None, None, None])

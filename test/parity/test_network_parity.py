@@ -8,7 +8,7 @@ intermediate tensor row by row: coordinates identical, floats within 1e-4 of the
 1e-4 * max(1, |p|)), the final logits likewise.
 
 The binary is looked for in build-core/ (scripts/build.sh --core-only), then in the colcon
-build (build/insmos/devel/lib/insmos/) and install space, or at $INSMOS_PARITY_BIN; the tests
+build (build/insmos/devel/lib/insmos/) and install space (install/insmos/lib/insmos/), or at $INSMOS_PARITY_BIN; the tests
 skip, saying so, when none is built.
 """
 from __future__ import annotations
@@ -27,6 +27,7 @@ TRAIN = REPO / "training" / "train.py"
 CANDIDATES = [
     REPO / "build-core" / "insmos_parity",
     REPO / "build" / "insmos" / "devel" / "lib" / "insmos" / "insmos_parity",
+    REPO / "install" / "insmos" / "lib" / "insmos" / "insmos_parity",
     REPO / "install" / "lib" / "insmos" / "insmos_parity",
 ]
 
