@@ -195,6 +195,7 @@ DetectorOutput Detector::forward(const SparseTensor& x, NetworkTrace* trace, Sta
   const Epilogue relu{true, nullptr};
   const Vec4i s2{2, 2, 2, 1};
   DetectorOutput out;
+  out.levels.reserve(5);
   auto mark = [&](const std::string& name) {
     if (marks) marks->mark(name);
   };
@@ -202,17 +203,17 @@ DetectorOutput Detector::forward(const SparseTensor& x, NetworkTrace* trace, Sta
   if (trace) trace->add_sparse("detector.encoder.conv_input", y);
   y = subm_conv(y, k3_, conv1_, relu);
   if (trace) trace->add_sparse("detector.encoder.conv1", y);
-  out.levels.push_back(y);
+  out.levels.push_back(std::move(y));
   for (size_t s = 0; s < 3; ++s) {
     y = strided_conv(out.levels.back(), k3_, s2, stages_[s][0], relu);
     y = subm_conv(y, k3_, stages_[s][1], relu);
     y = subm_conv(y, k3_, stages_[s][2], relu);
     if (trace) trace->add_sparse("detector.encoder.conv" + std::to_string(s + 2), y);
-    out.levels.push_back(y);
+    out.levels.push_back(std::move(y));
   }
   y = strided_conv(out.levels.back(), conv_out_kernel_, Vec4i{1, 1, 2, 1}, conv_out_, relu);
   if (trace) trace->add_sparse("detector.encoder.conv_out", y);
-  out.levels.push_back(y);
+  out.levels.push_back(std::move(y));
   mark("detector.encoder");
 
   out.bev = to_bev(out.levels.back());
