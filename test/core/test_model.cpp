@@ -393,5 +393,24 @@ TEST_F(ModelLoader, NetworkRunsAndDoesNotDependOnTheThreadCount) {
     EXPECT_TRUE(trace.tensors.count(name)) << name;
 }
 
+TEST(NetworkInput, QuantisesWithAFloat32DivisionFloorAndFirstAppearance) {
+  Window w;
+  w.points.resize(4, 4);
+  // 44.6f / 0.1f floors to 445, 44.6f * (1 / 0.1f) to 446; -29.500002f / 0.1f to -295, not -296;
+  // -0.05 floors to -1 (not truncated to 0)
+  w.points << 44.599998474121094f, -0.05f, -29.500001907348633f, 0.0f,  //
+      1.0f, 1.0f, 1.0f, 0.0f,                                             //
+      44.55f, -0.01f, -29.45f, 0.0f,                                      // same voxel as row 0 at t = 0
+      44.55f, -0.01f, -29.45f, 0.0f;                                      // the same cell at t = -1
+  w.t = {0, 0, 0, -1};
+  w.n_current = 3;
+  const NetworkInput in = make_network_input(w, 0.1);
+  EXPECT_EQ(in.coords4d, (std::vector<int32_t>{445, -1, -295, 0, 10, 10, 10, 0, 445, -1, -295, -1}));
+  EXPECT_EQ(in.point_site4d, (std::vector<int32_t>{0, 1, 0}));
+  EXPECT_EQ(in.points.rows(), 3);
+  const NetworkInput coarse = make_network_input(w, 0.2);
+  EXPECT_EQ(coarse.coords4d[0], 222);  // 44.6f / 0.2f floors to 222, 44.6f * 5 to 223
+}
+
 }  // namespace
 }  // namespace insmos
