@@ -1,6 +1,7 @@
 // The whole network (include/insmos/network.hpp), as training/insmos_train/model.py.
 #include "insmos/network.hpp"
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <ctime>
@@ -106,10 +107,51 @@ NetworkInput make_network_input(const Window& window, double voxel_size, ThreadP
       c[3] = window.t[static_cast<size_t>(i)];
     }
   });
-  Voxelization v = voxelize(cells, 4);
+  // The window's scans are contiguous runs of one t each, and sites of different t never
+  // coincide: the sites in order of first appearance over the window are the runs' own, run after
+  // run. Voxelising run by run gives the same sites and order, is faster (smaller sorts) and runs
+  // in parallel. Any other layout (a t in two runs) is voxelised whole.
+  std::vector<int64_t> run_begin;
+  std::vector<int32_t> run_t;
+  for (int64_t i = 0; i < n; ++i)
+    if (i == 0 || window.t[static_cast<size_t>(i)] != window.t[static_cast<size_t>(i - 1)]) {
+      run_begin.push_back(i);
+      run_t.push_back(window.t[static_cast<size_t>(i)]);
+    }
+  run_begin.push_back(n);
+  std::vector<int32_t> sorted_t = run_t;
+  std::sort(sorted_t.begin(), sorted_t.end());
+  const bool disjoint = std::adjacent_find(sorted_t.begin(), sorted_t.end()) == sorted_t.end();
   NetworkInput in;
-  in.coords4d = std::move(v.sites);
-  in.point_site4d.assign(v.point_to_site.begin(), v.point_to_site.begin() + window.n_current);
+  if (!disjoint || run_t.size() <= 1) {
+    Voxelization v = voxelize(cells, 4);
+    in.coords4d = std::move(v.sites);
+    in.point_site4d.assign(v.point_to_site.begin(), v.point_to_site.begin() + window.n_current);
+  } else {
+    const size_t runs = run_t.size();
+    std::vector<Voxelization> parts(runs);
+    auto one = [&](int64_t r, int) {
+      const int64_t b = run_begin[static_cast<size_t>(r)], e = run_begin[static_cast<size_t>(r) + 1];
+      parts[static_cast<size_t>(r)] = voxelize(cells.data() + 4 * b, e - b, 4);
+    };
+    if (pool)
+      pool->parallel_for(static_cast<int64_t>(runs), one);
+    else
+      for (size_t r = 0; r < runs; ++r) one(static_cast<int64_t>(r), 0);
+    size_t total = 0;
+    for (const Voxelization& v : parts) total += v.sites.size();
+    in.coords4d.reserve(total);
+    std::vector<int32_t> offset(runs + 1, 0);
+    for (size_t r = 0; r < runs; ++r) {
+      offset[r + 1] = offset[r] + static_cast<int32_t>(parts[r].num_sites());
+      in.coords4d.insert(in.coords4d.end(), parts[r].sites.begin(), parts[r].sites.end());
+    }
+    // the sites of the first n_current points (the current scan: normally the first run)
+    in.point_site4d.resize(static_cast<size_t>(window.n_current));
+    for (size_t r = 0; r < runs && run_begin[r] < window.n_current; ++r)
+      for (int64_t i = run_begin[r]; i < std::min<int64_t>(run_begin[r + 1], window.n_current); ++i)
+        in.point_site4d[static_cast<size_t>(i)] = offset[r] + parts[r].point_to_site[static_cast<size_t>(i - run_begin[r])];
+  }
   in.points = window.points.topRows(window.n_current);
   return in;
 }

@@ -410,6 +410,15 @@ TEST(NetworkInput, QuantisesWithAFloat32DivisionFloorAndFirstAppearance) {
   EXPECT_EQ(in.points.rows(), 3);
   const NetworkInput coarse = make_network_input(w, 0.2);
   EXPECT_EQ(coarse.coords4d[0], 222);  // 44.6f / 0.2f floors to 222, 44.6f * 5 to 223
+  // scans are voxelised run by run (in parallel); a t in two runs falls back to the whole window,
+  // both in order of first appearance
+  ThreadPool pool(2);
+  w.t = {0, -1, 0, 0};
+  const NetworkInput mixed = make_network_input(w, 0.1, &pool);
+  EXPECT_EQ(mixed.coords4d, (std::vector<int32_t>{445, -1, -295, 0, 10, 10, 10, -1}));
+  EXPECT_EQ(mixed.point_site4d, (std::vector<int32_t>{0, 1, 0}));
+  w.t = {0, 0, 0, -1};
+  EXPECT_EQ(make_network_input(w, 0.1, &pool).coords4d, in.coords4d);
 }
 
 }  // namespace
