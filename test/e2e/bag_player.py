@@ -111,11 +111,14 @@ class Recorder:
         return int(self.diagnostics.get(key, -1))
 
 
-def wait(predicate, timeout, what):
+def wait(predicate, timeout, what, alive=None):
+    """Polls `predicate` until `timeout`; fails at once when `alive()` turns false (the node died)."""
     deadline = time.monotonic() + timeout
     while not predicate():
         if rospy.is_shutdown():
             raise SystemExit("bag_player: ROS shut down")
+        if alive is not None and not alive():
+            raise RuntimeError(f"bag_player: the node went away while waiting for {what} (crashed?)")
         if time.monotonic() > deadline:
             raise TimeoutError(f"bag_player: timed out after {timeout} s waiting for {what}")
         time.sleep(0.01)  # wall time: under use_sim_time rospy.sleep would wait for /clock
@@ -188,12 +191,13 @@ def main():
                 key = "dropped: tf_timeout" if scan in withhold else "dropped: malformed_cloud"
                 before = recorder.count(key)
                 cloud_pub.publish(msg)
-                wait(lambda: recorder.count(key) > before, args.scan_timeout, f"scan {scan} to be counted as {key}")
+                wait(lambda: recorder.count(key) > before, args.scan_timeout, f"scan {scan} to be counted as {key}",
+                     recorder.connected)
             else:
                 cloud_pub.publish(msg)
                 topics = CLOUD_TOPICS + BOX_TOPICS + ("markers",)
                 wait(lambda: recorder.answered(stamp.to_nsec(), topics), args.scan_timeout,
-                     f"the answer to scan {scan} (stamp {stamp.to_sec():.3f})")
+                     f"the answer to scan {scan} (stamp {stamp.to_sec():.3f})", recorder.connected)
             record["wait_s"] = time.monotonic() - t0
             # By scan, not by stamp: a looped bag repeats the stamps.
             if args.burst is None:
@@ -202,7 +206,7 @@ def main():
     elapsed = time.monotonic() - started
     # The counters settle: every scan answered or dropped, nothing pending.
     wait(lambda: recorder.count("scans received") == len(scans) and recorder.count("scans pending") == 0,
-         args.scan_timeout, "the diagnostics to account for every scan")
+         args.scan_timeout, "the diagnostics to account for every scan", recorder.connected)
 
     time.sleep(0.5)  # anything published late (for a dropped scan, say) shows up as unexpected
     if args.burst is not None:
