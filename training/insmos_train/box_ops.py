@@ -107,7 +107,7 @@ def decode_heads(heatmap: torch.Tensor, codes: torch.Tensor, det_cfg: dict) -> d
     best = torch.sigmoid(best_logit)
     flat = best.flatten()
     keep = flat >= det_cfg["score_threshold"]
-    peak = int(det_cfg.get("peak_kernel", 0))
+    peak = int(det_cfg["peak_kernel"])
     if peak > 1:
         # a cell is a candidate only where its best logit is the maximum of its peak x peak neighbourhood
         pooled = torch.nn.functional.max_pool2d(best_logit[None, None], peak, stride=1, padding=peak // 2)[0, 0]

@@ -92,6 +92,16 @@ def _init(args) -> int:
     return 0
 
 
+def _report(args) -> int:
+    from .report import write_report
+
+    notes = Path(args.notes).read_text() if args.notes else ""
+    out = write_report(args.model, args.data, args.out, args.work, args.figures, offline=args.offline,
+                       ablation_runs=args.ablation_runs, real_kitti=args.real_kitti, training_notes=notes)
+    print(f"wrote {out}")
+    return 0
+
+
 def _macs(args) -> int:
     from .macs import count_macs, format_macs
 
@@ -173,6 +183,18 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--seed", type=int, default=0)
     i.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE")
     i.set_defaults(run=_init)
+
+    rp = sub.add_parser("report", help="tables and pictures of docs/RESULTS.md from a model and a dataset")
+    rp.add_argument("--model", required=True, help="the model to report (.json or .pt)")
+    rp.add_argument("--data", required=True, help="root made by `train.py dataset` (test/, generalization/)")
+    rp.add_argument("--out", default="docs/RESULTS.md")
+    rp.add_argument("--figures", default="docs/figures")
+    rp.add_argument("--work", default=str(Path.home() / ".cache" / "insmos" / "report"), help="prediction cache")
+    rp.add_argument("--offline", default=None, help="insmos_offline binary for the C++ column")
+    rp.add_argument("--ablation-runs", default=None, help="folder with one fit run per ablation config")
+    rp.add_argument("--real-kitti", default=None, help="the real sequence folder (../shared/data/...)")
+    rp.add_argument("--notes", default=None, help="markdown file inserted after the title (training details)")
+    rp.set_defaults(run=_report)
 
     m = sub.add_parser("macs", help="multiply-adds per module of a config on a real window")
     m.add_argument("--config", default="lite")

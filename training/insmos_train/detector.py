@@ -121,6 +121,8 @@ class CenterHead(nn.Module):
 class Detector(nn.Module):
     def __init__(self, cfg: dict):
         super().__init__()
+        if int(cfg["peak_kernel"]) > 1 and int(cfg["peak_kernel"]) % 2 == 0:
+            raise ValueError(f"detector.peak_kernel must be odd (a centred neighbourhood), got {cfg['peak_kernel']}")
         self.cfg = cfg
         self.encoder = SparseEncoder(cfg["widths"], cfg["out_width"])
         z_out = self.bev_height()

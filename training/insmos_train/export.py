@@ -180,7 +180,9 @@ def write_fixtures(model: InsMOS, sequence_dir, out_dir, last_scan: int, first_s
     tensors["input.coords4d"] = batch["coords4d"][:, 1:].int().contiguous()
     tensors["input.point_site4d"] = batch["point_site4d"].int().contiguous()
     tensors["input.points"] = batch["points"].float().contiguous()
-    tensors["motion.point_logits"] = out["motion_logits"].float().contiguous()
+    # clones: without the fusion module the final logits are the MotionNet tensor itself, and
+    # safetensors refuses two names for one buffer
+    tensors["motion.point_logits"] = out["motion_logits"].float().clone()
     if "det_input" in out:
         tensors["detector.input.coords"] = out["det_input"].coords[:, 1:].int().contiguous()
         tensors["detector.input.feats"] = out["det_input"].feats.float().contiguous()
@@ -190,7 +192,7 @@ def write_fixtures(model: InsMOS, sequence_dir, out_dir, last_scan: int, first_s
     tensors["detector.boxes"] = torch.from_numpy(np.asarray(det["boxes"], np.float32).reshape(-1, 7).copy())
     tensors["detector.labels"] = torch.from_numpy(np.asarray(det["labels"], np.int32).copy())
     tensors["detector.scores"] = torch.from_numpy(np.asarray(det["scores"], np.float32).copy())
-    tensors["output.logits"] = out["logits"].float().contiguous()
+    tensors["output.logits"] = out["logits"].float().clone()
     tensors["output.valid"] = torch.from_numpy(result.valid.astype(np.uint8))
     tensors["output.network_moving"] = torch.from_numpy(result.network_moving.astype(np.uint8))
     tensors["output.probability"] = torch.from_numpy(result.probability.astype(np.float32))
