@@ -78,6 +78,9 @@ else
   echo "setup: reusing venv $venv"
 fi
 # The training package points at this clone (editable), so it is (re)installed every time; fast.
+# The venv is shared by every clone on the machine, so that link follows the last clone set up;
+# train.py, pytest (pytest.ini: pythonpath) and scripts/*.py therefore put their own clone's
+# training/ first on sys.path and never depend on it.
 "$venv/bin/pip" install -q --no-deps --no-build-isolation -e "$repo/training"
 "$venv/bin/python" -c "import torch, rospy, insmos_train; print('setup: torch', torch.__version__, '+ rospy OK')"
 echo "INSMOS_VENV=$venv"

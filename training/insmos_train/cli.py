@@ -46,7 +46,7 @@ def _fit(args) -> int:
         import torch
         torch.set_num_threads(args.threads)
     fit(cfg, args.train, args.val, args.out, device=args.device, resume=args.resume,
-        progress=not args.quiet, max_steps=args.max_steps)
+        progress=not args.quiet, max_steps=args.max_steps, init=args.init)
     return 0
 
 
@@ -97,7 +97,8 @@ def _report(args) -> int:
 
     notes = Path(args.notes).read_text() if args.notes else ""
     out = write_report(args.model, args.data, args.out, args.work, args.figures, offline=args.offline,
-                       ablation_runs=args.ablation_runs, real_kitti=args.real_kitti, training_notes=notes)
+                       ablation_runs=args.ablation_runs, real_kitti=args.real_kitti, scans=args.scans,
+                       ablation_scans=args.ablation_scans, training_notes=notes)
     print(f"wrote {out}")
     return 0
 
@@ -151,6 +152,8 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
     f.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     f.add_argument("--max-steps", type=int, default=None, help="stop after this many optimizer steps")
+    f.add_argument("--init", default=None, metavar="CKPT",
+                   help="start from this checkpoint's tensors where names and shapes match (fine-tuning)")
     f.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     f.add_argument("--quiet", action="store_true")
     f.set_defaults(run=_fit)
@@ -193,6 +196,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--offline", default=None, help="insmos_offline binary for the C++ column")
     rp.add_argument("--ablation-runs", default=None, help="folder with one fit run per ablation config")
     rp.add_argument("--real-kitti", default=None, help="the real sequence folder (../shared/data/...)")
+    rp.add_argument("--scans", type=int, default=None, help="the first SCANS scans of every test sequence (default all)")
+    rp.add_argument("--ablation-scans", type=int, default=80, help="the first K scans of every test sequence")
     rp.add_argument("--notes", default=None, help="markdown file inserted after the title (training details)")
     rp.set_defaults(run=_report)
 

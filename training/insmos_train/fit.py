@@ -114,8 +114,24 @@ def validate(model, loader, ctx: Distributed, progress: bool) -> dict:
     return dict(val_moving_iou=tp / max(tp + fp + fn, 1), val_motion_iou=mtp / max(mtp + mfp + mfn, 1))
 
 
+def warm_start(model: torch.nn.Module, checkpoint) -> tuple[int, int]:
+    """Copies into ``model`` every tensor of ``checkpoint`` whose name and shape match; the rest
+    keeps its fresh initialisation. Returns (tensors copied, tensors of the model).
+
+    This lets variants of one architecture (the ablations: fewer instance layers, no detector,
+    another window) start from one trained model, so that a short, equal fine-tuning budget
+    compares the variants instead of their luck in the first steps.
+    """
+    source = load_checkpoint(checkpoint, map_location="cpu")["model"]
+    target = model.state_dict()
+    matched = {k: v for k, v in source.items() if k in target and target[k].shape == v.shape}
+    target.update(matched)
+    model.load_state_dict(target)
+    return len(matched), len(target)
+
+
 def fit(cfg: dict, train_roots, val_roots, out_dir, device="auto", resume=False, progress=True,
-        max_steps: int | None = None) -> dict:
+        max_steps: int | None = None, init: str | None = None) -> dict:
     ctx = Distributed(device)
     tcfg = cfg["train"]
     seed_everything(int(tcfg["seed"]) + ctx.rank)
@@ -127,6 +143,10 @@ def fit(cfg: dict, train_roots, val_roots, out_dir, device="auto", resume=False,
     optimizer = torch.optim.Adam(model.parameters(), lr=tcfg["lr"], weight_decay=tcfg["weight_decay"])
     scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=tcfg["lr_decay"])
     start_epoch, best, history = 0, -1.0, []
+    if init and not (resume and (out_dir / "last.pt").exists()):
+        copied, total = warm_start(model, init)
+        if ctx.main:
+            print(f"initialised {copied} of {total} tensors from {init}")
     if resume and (out_dir / "last.pt").exists():
         state = load_checkpoint(out_dir / "last.pt", map_location=ctx.device)
         model.load_state_dict(state["model"])

@@ -22,7 +22,10 @@ from .segmenter import Segmenter
 
 
 def predict_sequence(model_path, sequence_dir, out_dir, refine=True, first=0, last=None, device="cpu",
-                     threads=None, progress=True) -> dict:
+                     threads=None, progress=True, network_dir=None) -> dict:
+    """Writes OUT/predictions/*.label, OUT/boxes/*.txt and OUT/timing.json; with ``network_dir``
+    also the labels before refinement (NETWORK_DIR/predictions/*.label) from the same pass, which
+    is what --no-refine would give at half the cost of a second run."""
     if threads:
         torch.set_num_threads(int(threads))
     model = load_any(model_path)
@@ -30,6 +33,9 @@ def predict_sequence(model_path, sequence_dir, out_dir, refine=True, first=0, la
     out_dir = Path(out_dir)
     (out_dir / "predictions").mkdir(parents=True, exist_ok=True)
     (out_dir / "boxes").mkdir(parents=True, exist_ok=True)
+    if network_dir is not None:
+        network_dir = Path(network_dir)
+        (network_dir / "predictions").mkdir(parents=True, exist_ok=True)
     segmenter = Segmenter(model, refine=refine, device=device)
     last = len(seq) - 1 if last is None else min(last, len(seq) - 1)
     timings = []
@@ -37,6 +43,8 @@ def predict_sequence(model_path, sequence_dir, out_dir, refine=True, first=0, la
         result = segmenter.process(seq.scan(i), seq.pose(i), seq.time(i))
         frame = seq.frames[i]
         write_prediction(out_dir / "predictions" / f"{frame}.label", result.moving)
+        if network_dir is not None:
+            write_prediction(network_dir / "predictions" / f"{frame}.label", result.network_moving)
         b = result.boxes
         write_boxes(out_dir / "boxes" / f"{frame}.txt", b["boxes"], b["labels"], b["scores"], b["moving"])
         timings.append(dict(frame=frame, points=int(len(result.moving)), dropped_points=int((~result.valid).sum()),

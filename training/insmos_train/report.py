@@ -18,6 +18,7 @@ import numpy as np
 from .data.boxes import CLASS_NAMES, read_boxes
 from .data.kitti import Sequence, mos_class, read_label
 from .evaluate import evaluate
+from .export import export_model, load_any
 from .predict import predict_sequence
 
 ABLATION_ROWS = [  # (run folder name, description); the paper's Table IV
@@ -40,19 +41,35 @@ def _model_stamp(model) -> str:
 
 
 def predictions(model, sequence, work: Path, refine=True, engine="python", offline=None, last=None) -> Path:
-    """Folder with predictions/ and boxes/ of a model on a sequence (computed once)."""
-    out = work / "predictions" / _key(_model_stamp(model), Path(sequence).resolve(), refine, engine, last)
+    """Folder with predictions/ (and boxes/) of a model on a sequence (computed once).
+
+    The Python side writes the labels before refinement in the same pass (``network/``), so
+    asking for refine=False after refine=True (or the other way round) costs nothing more.
+    """
+    stamp, seq = _model_stamp(model), Path(sequence).resolve()
+    if engine == "python":
+        out = work / "predictions" / _key(stamp, seq, "python+network", last)
+        if not (out / "timing.json").exists():
+            predict_sequence(model, sequence, out, refine=True, last=last, progress=False, network_dir=out / "network")
+        return out if refine else out / "network"
+    out = work / "predictions" / _key(stamp, seq, refine, engine, last)
     if (out / "timing.json").exists():
         return out
-    if engine == "python":
-        predict_sequence(model, sequence, out, refine=refine, last=last, progress=False)
-    else:
-        cmd = [str(offline), "--model", str(model), "--sequence", str(sequence), "--out", str(out)]
-        if not refine:
-            cmd.append("--no-refine")
-        if last is not None:
-            cmd += ["--last", str(last)]
-        subprocess.run(cmd, check=True, capture_output=True, text=True)
+    cmd = [str(offline), "--model", str(model), "--sequence", str(sequence), "--out", str(out), "--quiet"]
+    if not refine:
+        cmd.append("--no-refine")
+    if last is not None:
+        cmd += ["--last", str(last)]
+    subprocess.run(cmd, check=True, capture_output=True, text=True)
+    return out
+
+
+def exported(checkpoint, work: Path) -> Path:
+    """The C++ core loads exported models only: checkpoint -> WORK/models/<key>.json (once)."""
+    out = work / "models" / f"{_key(_model_stamp(checkpoint))}.json"
+    if not out.exists():
+        out.parent.mkdir(parents=True, exist_ok=True)
+        export_model(load_any(checkpoint), out)
     return out
 
 
@@ -71,16 +88,16 @@ def _timing(folder: Path) -> float:
     return json.loads((folder / "timing.json").read_text()).get("median_total_ms") or float("nan")
 
 
-def test_table(model, sequences, work, offline) -> tuple[str, dict]:
+def test_table(model, sequences, work, offline, last=None) -> tuple[str, dict]:
     rows, merged = [], {"python": [], "cpp": [], "python_norefine": []}
     for seq in sequences:
-        py = evaluate(predictions(model, seq, work), seq)
-        py_raw = evaluate(predictions(model, seq, work, refine=False), seq)
+        py = evaluate(predictions(model, seq, work, last=last), seq)
+        py_raw = evaluate(predictions(model, seq, work, refine=False, last=last), seq)
         merged["python"].append(py)
         merged["python_norefine"].append(py_raw)
         cpp = None
         if offline:
-            cpp = evaluate(predictions(model, seq, work, engine="cpp", offline=offline), seq)
+            cpp = evaluate(predictions(model, seq, work, engine="cpp", offline=offline, last=last), seq)
             merged["cpp"].append(cpp)
         name = Path(seq).name
         rows.append(f"| {name} ({_scenario(seq)}) | {py['scans']} | {_fmt(py_raw['moving_iou'])} | "
@@ -118,33 +135,55 @@ def _scenario(seq) -> str:
     return "real"
 
 
-def generalization_table(model, sequences, work) -> str:
+def _engine(model, work, offline) -> dict:
+    """Where the C++ core is built, the long evaluations run on it (it gives the Python labels,
+    test/e2e_core), on an exported copy of the model."""
+    if offline:
+        return dict(model=exported(model, work) if str(model).endswith(".pt") else model, engine="cpp", offline=offline)
+    return dict(model=model, engine="python")
+
+
+def generalization_table(model, sequences, work, offline=None, last=None) -> str:
     lines = ["| test sequence | sensor, scenario | scans | moving IoU (+ refinement) | network only |", "|---|---|---|---|---|"]
+    run = _engine(model, work, offline)
     for seq in sequences:
-        r = evaluate(predictions(model, seq, work), seq)
-        raw = evaluate(predictions(model, seq, work, refine=False), seq)
+        r = evaluate(predictions(sequence=seq, work=work, last=last, **run), seq)
+        raw = evaluate(predictions(sequence=seq, work=work, refine=False, last=last, **run), seq)
         lines.append(f"| {Path(seq).name} | {_scenario(seq)} | {r['scans']} | {_fmt(r['moving_iou'])} | {_fmt(raw['moving_iou'])} |")
     return "\n".join(lines)
 
 
-def ablation_table(runs_root: Path, sequences, work, last) -> str:
-    lines = ["| variant | moving IoU, network | moving IoU, + refinement |", "|---|---|---|"]
+def _budget(run_dir: Path) -> str:
+    """Steps and validation IoU of a fit run (log.csv), for the ablation table."""
+    log = run_dir / "log.csv"
+    if not log.exists():
+        return "– | –"
+    import csv
+
+    rows = list(csv.DictReader(log.open()))
+    steps = sum(int(r["steps"]) for r in rows)
+    return f"{steps} | {_fmt(max(float(r.get('val_moving_iou') or 'nan') for r in rows))}"
+
+
+def ablation_table(runs_root: Path, sequences, work, last, offline=None) -> str:
+    lines = ["| variant | steps | val IoU | moving IoU, network | moving IoU, + refinement |", "|---|---|---|---|---|"]
     for folder, description in ABLATION_ROWS:
         ckpt = runs_root / folder / "best.pt"
         if not ckpt.exists():
-            lines.append(f"| {description} | not trained | |")
+            lines.append(f"| {description} | not trained | | | |")
             continue
-        raw = [evaluate(predictions(ckpt, s, work, refine=False, last=last), s) for s in sequences]
-        ref = [evaluate(predictions(ckpt, s, work, refine=True, last=last), s) for s in sequences]
-        lines.append(f"| {description} | {_fmt(_merged_iou(raw))} | {_fmt(_merged_iou(ref))} |")
+        run = _engine(ckpt, work, offline)
+        raw = [evaluate(predictions(sequence=s, work=work, refine=False, last=last, **run), s) for s in sequences]
+        ref = [evaluate(predictions(sequence=s, work=work, refine=True, last=last, **run), s) for s in sequences]
+        lines.append(f"| {description} | {_budget(runs_root / folder)} | {_fmt(_merged_iou(raw))} | {_fmt(_merged_iou(ref))} |")
     return "\n".join(lines)
 
 
-def real_kitti_section(model, seq_dir, work, figures: Path) -> str:
+def real_kitti_section(model, seq_dir, work, figures: Path, offline=None) -> str:
     """What the model predicts on the real scans: IoU on the labelled ones, boxes found."""
     if not Path(seq_dir).is_dir():
         return "The real scans (`../shared/data`) were not found; nothing to report."
-    out = predictions(model, seq_dir, work)
+    out = predictions(sequence=seq_dir, work=work, **_engine(model, work, offline))
     seq = Sequence(seq_dir)
     lines = ["| scan | points | predicted moving | true moving | TP | moving IoU | boxes (Car / Ped / Cyc; moving) |",
              "|---|---|---|---|---|---|---|"]
@@ -171,14 +210,15 @@ def real_kitti_section(model, seq_dir, work, figures: Path) -> str:
     return "\n".join(lines) + f"\n\n![real scan](figures/real_kitti_00_000019.png)"
 
 
-def pictures(model, sequences, work, figures: Path, scans=(60,)) -> list[str]:
+def pictures(model, sequences, work, figures: Path, scans=(60,), last=None) -> list[str]:
+    """BEV pictures of the given scans (of the reported ones: at most ``last``)."""
     from .pictures import bev_picture
 
     made = []
     for seq in sequences:
-        out = predictions(model, seq, work)
+        out = predictions(model, seq, work, last=last)
         s = Sequence(seq)
-        for i in scans:
+        for i in sorted({i if last is None else min(i, last) for i in scans}):
             if i >= len(s):
                 continue
             frame = s.frames[i]
@@ -192,28 +232,38 @@ def pictures(model, sequences, work, figures: Path, scans=(60,)) -> list[str]:
 
 
 def write_report(model, data_root, out_md, work, figures, offline=None, ablation_runs=None, real_kitti=None,
-                 ablation_scans=80, training_notes="") -> Path:
+                 scans=None, ablation_scans=80, training_notes="") -> Path:
     data_root, work, figures = Path(data_root), Path(work), Path(figures)
+    figures.mkdir(parents=True, exist_ok=True)
     test = sorted(str(p) for p in (data_root / "test" / "sequences").iterdir())
     general = sorted(str(p) for p in (data_root / "generalization" / "sequences").iterdir()) \
         if (data_root / "generalization").is_dir() else []
-    table, merged = test_table(model, test, work, offline)
+    last = None if scans is None else scans - 1
+    which = "every scan" if scans is None else f"the first {scans} scans"
+    table, merged = test_table(model, test, work, offline, last)
+    engine = "the C++ core (`insmos_offline`, exported models)" if offline else "the Python reference"
     parts = [f"# Results\n\nGenerated by `train.py report` on {datetime.date.today().isoformat()} "
              f"for `{Path(model).name}`; every number below was computed by that command.\n",
              training_notes,
-             "## Moving IoU on the simulated test sequences\n", table, "",
+             "## Moving IoU on the simulated test sequences\n",
+             f"{which.capitalize()} of every test sequence, the Python reference and the C++ core on the same "
+             "scans. IoU is over all points of those scans (the first N - 1 scans of a sequence have "
+             "shorter windows, as at the start of any run).\n", table, "",
              "## Box detection (BEV AP on the test sequences)\n", ap_table(merged["python"]), ""]
     if ablation_runs:
         parts += ["## Ablation (the shape of the paper's Table IV)\n",
-                  f"Each variant trained with the same budget (see below), evaluated on the first "
-                  f"{ablation_scans} scans of every test sequence.\n",
-                  ablation_table(Path(ablation_runs), test, work, ablation_scans - 1), ""]
+                  f"Every variant trained with the same budget (steps; see the training notes), evaluated by "
+                  f"{engine} on the first {ablation_scans} scans of every test sequence; "
+                  "\"val IoU\" is the validation moving IoU at the end of its training.\n",
+                  ablation_table(Path(ablation_runs), test, work, ablation_scans - 1, offline), ""]
     if general:
         parts += ["## Generalisation to other sensors (trained on hdl64 only, no fine-tuning)\n",
-                  generalization_table(model, general, work), ""]
+                  f"{which.capitalize()} of every sequence, by {engine}.\n",
+                  generalization_table(model, general, work, offline, last), ""]
     if real_kitti:
-        parts += ["## The real SemanticKITTI scans in ../shared/data\n", real_kitti_section(model, real_kitti, work, figures), ""]
-    made = pictures(model, test, work, figures)
+        parts += ["## The real SemanticKITTI scans in ../shared/data\n",
+                  real_kitti_section(model, real_kitti, work, figures, offline), ""]
+    made = pictures(model, test, work, figures, last=last)
     parts += ["## Pictures\n", "Bird's-eye views (±40 m): red = moving points correctly found, orange = moving "
               "points missed, purple = static points called moving, grey = static; boxes red = moving, "
               "cyan = static.\n"] + [f"![{m}](figures/{m})" for m in made]

@@ -10,7 +10,9 @@ import pytest
 import torch
 
 from insmos_train.dataset import WindowDataset, moving_share
-from insmos_train.fit import fit
+from insmos_train.export import load_checkpoint
+from insmos_train.fit import fit, warm_start
+from insmos_train.model import InsMOS
 
 TRAIN_PY = Path(__file__).resolve().parents[1] / "train.py"
 
@@ -40,6 +42,26 @@ def test_resume_continues_from_the_last_epoch(tmp_path, sim_vlp16, tiny_cfg):
     cfg = dict(tiny_cfg, train=dict(tiny_cfg["train"], epochs=2))
     result = fit(cfg, [sim_vlp16], [], tmp_path / "run", resume=True, progress=False, max_steps=2)
     assert [row["epoch"] for row in result["history"]] == [1]
+
+
+def test_warm_start_copies_the_tensors_whose_names_and_shapes_match(tmp_path, sim_vlp16, tiny_cfg):
+    """An ablation variant (no instance layers: the fusion layers fed by the instance one-hots
+    change their input width) takes everything else from a trained checkpoint."""
+    cfg = dict(tiny_cfg, train=dict(tiny_cfg["train"], epochs=1))
+    fit(cfg, [sim_vlp16], [], tmp_path / "base", progress=False, max_steps=1)
+    base = load_checkpoint(tmp_path / "base" / "best.pt", map_location="cpu")["model"]
+    variant = InsMOS(dict(tiny_cfg, fusion=dict(tiny_cfg["fusion"], instance_levels=[])))
+    fresh = {k: v.clone() for k, v in variant.state_dict().items()}
+    copied, total = warm_start(variant, tmp_path / "base" / "best.pt")
+    state = variant.state_dict()
+    same = [k for k in state if k in base and base[k].shape == state[k].shape]
+    assert 0 < copied == len(same) < total
+    for k in same:
+        assert torch.equal(state[k], base[k]), k
+    for k in set(state) - set(same):
+        assert torch.equal(state[k], fresh[k]), k  # left as initialised
+    motion = [k for k in same if k.startswith("motion_net.")]
+    assert motion and all(torch.equal(state[k], base[k]) for k in motion)
 
 
 @pytest.mark.slow

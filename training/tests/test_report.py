@@ -1,0 +1,49 @@
+"""train.py report on a tiny dataset: every section is written from real predictions, and the
+labels before refinement written in the same pass equal a --no-refine run."""
+import re
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from insmos_train.data.kitti import read_label
+from insmos_train.export import export_model
+from insmos_train.fit import fit
+from insmos_train.model import InsMOS
+from insmos_train.predict import predict_sequence
+from insmos_train.report import write_report
+
+
+def test_network_labels_of_the_refined_pass_equal_a_no_refine_run(tmp_path, sim_vlp16, tiny_cfg):
+    torch.manual_seed(3)
+    model, _ = export_model(InsMOS(tiny_cfg).eval(), tmp_path / "m.json")
+    predict_sequence(model, sim_vlp16, tmp_path / "both", last=7, progress=False, network_dir=tmp_path / "net")
+    predict_sequence(model, sim_vlp16, tmp_path / "raw", refine=False, last=7, progress=False)
+    frames = sorted(p.name for p in (tmp_path / "raw" / "predictions").iterdir())
+    assert len(frames) == 8
+    for f in frames:
+        assert np.array_equal(read_label(tmp_path / "net" / "predictions" / f)[0],
+                              read_label(tmp_path / "raw" / "predictions" / f)[0]), f
+
+
+def test_report_writes_every_section(tmp_path, sim_vlp16, tiny_cfg):
+    data = tmp_path / "data"
+    for split, name in [("test", "10"), ("generalization", "20")]:
+        (data / split / "sequences").mkdir(parents=True)
+        (data / split / "sequences" / name).symlink_to(sim_vlp16)
+    torch.manual_seed(4)
+    model, _ = export_model(InsMOS(tiny_cfg).eval(), tmp_path / "m.json")
+    cfg = dict(tiny_cfg, train=dict(tiny_cfg["train"], epochs=1))
+    fit(cfg, [sim_vlp16], [sim_vlp16], tmp_path / "ablation" / "ablation_no_instances", progress=False, max_steps=1)
+    md = write_report(model, data, tmp_path / "RESULTS.md", tmp_path / "work", tmp_path / "figures",
+                      ablation_runs=tmp_path / "ablation", scans=6, ablation_scans=6, training_notes="NOTES\n")
+    text = md.read_text()
+    for heading in ["## Moving IoU on the simulated test sequences", "## Box detection", "## Ablation",
+                    "## Generalisation", "## Pictures", "NOTES"]:
+        assert heading in text, heading
+    assert re.search(r"^\| 10 \(.*\) \| 6 \| \d\.\d{3} \| \d\.\d{3} \| – \|", text, re.M)  # no C++ column here
+    assert "| + detection and fusion, no instances | 1 |" in text  # trained: 1 step, evaluated
+    assert "| MotionNet only | not trained |" in text
+    pictures = list((tmp_path / "figures").glob("*.png"))
+    assert pictures and all(p.stat().st_size > 1000 for p in pictures)
+    assert f"figures/{pictures[0].name}" in text
