@@ -4,10 +4,13 @@
 //   OUT/predictions/NNNNNN.label   9 static, 251 moving (every input point, in input order)
 //   OUT/boxes/NNNNNN.txt           boxes with their moving state (data/boxes.py format)
 //   OUT/timing.json                per-stage milliseconds per scan, and their medians
+//   NET/predictions/NNNNNN.label   with --network-out NET: the labels before refinement, from
+//                                  the same pass (what --no-refine would give)
 //
 // Usage (docs/OFFLINE.md):
 //   insmos_offline --model models/X.json --sequence SEQDIR --out OUTDIR [--threads N]
-//                  [--first A] [--last B] [--no-refine] [--n-scans N] [--progress-every K] [--quiet]
+//                  [--first A] [--last B] [--no-refine] [--network-out NET] [--n-scans N]
+//                  [--progress-every K] [--quiet]
 //
 // Exit codes: 0 done, 1 failure while running, 2 bad arguments, model or sequence.
 #include <unistd.h>
@@ -36,7 +39,8 @@ namespace {
 
 const char* kUsage =
     "usage: insmos_offline --model NAME.json --sequence SEQDIR --out OUTDIR [--threads N]\n"
-    "                      [--first A] [--last B] [--no-refine] [--n-scans N]\n"
+    "                      [--first A] [--last B] [--no-refine] [--network-out NET]\n"
+    "                      [--n-scans N]\n"
     "                      [--progress-every K] [--quiet]\n"
     "\n"
     "Runs the InsMOS C++ core over the scans A..B (default: all) of a SemanticKITTI-layout\n"
@@ -47,6 +51,8 @@ const char* kUsage =
     "  --threads N         threads of the core (default 1; results do not depend on it)\n"
     "  --first A, --last B scan indices (into the sorted velodyne/*.bin), inclusive\n"
     "  --no-refine         skip the instance-based refinement\n"
+    "  --network-out NET   also write NET/predictions/NNNNNN.label: the labels before\n"
+    "                      refinement, from the same pass\n"
     "  --n-scans N         window length (default: the model's)\n"
     "  --progress-every K  without a terminal, a progress line every K scans (default 10)\n"
     "  --quiet             no progress output\n";
@@ -60,6 +66,7 @@ struct Args {
   int threads = 1;
   std::optional<long> first, last;
   bool refine = true;
+  std::string network_out;
   std::optional<int> n_scans;
   int progress_every = 10;
   bool quiet = false;
@@ -102,6 +109,8 @@ Args parse_args(int argc, char** argv) {
       a.last = parse_long(arg, value());
     } else if (arg == "--no-refine") {
       a.refine = false;
+    } else if (arg == "--network-out") {
+      a.network_out = value();
     } else if (arg == "--n-scans") {
       a.n_scans = static_cast<int>(parse_long(arg, value()));
       if (*a.n_scans < 1) throw UsageError("--n-scans must be >= 1");
@@ -197,6 +206,7 @@ int run(const Args& args) {
   try {
     fs::create_directories(out_dir / "predictions");
     fs::create_directories(out_dir / "boxes");
+    if (!args.network_out.empty()) fs::create_directories(fs::path(args.network_out) / "predictions");
   } catch (const std::exception& e) {
     std::fprintf(stderr, "insmos_offline: cannot create %s: %s\n", out_dir.c_str(), e.what());
     return 2;
@@ -216,6 +226,8 @@ int run(const Args& args) {
     const SegmentationResult r = segmenter->process(points, seq.pose(k), seq.time(k));
     const std::string& frame = seq.frames[k];
     write_prediction(out_dir / "predictions" / (frame + ".label"), r.moving);
+    if (!args.network_out.empty())
+      write_prediction(fs::path(args.network_out) / "predictions" / (frame + ".label"), r.network_moving);
     write_boxes(out_dir / "boxes" / (frame + ".txt"), r.boxes);
     const StageTimings& t = r.timings;
     window_ms.push_back(t.window), motion_ms.push_back(t.motion_net), detector_ms.push_back(t.detector);

@@ -82,15 +82,18 @@ def test_offline_matches_train_py_predict(offline_bin, core_data, tmp_path, refi
 
 def test_refinement_changes_labels_on_this_data(offline_bin, core_data, tmp_path):
     """The refinement really changes some labels here (else the refine/no-refine pair above would
-    test the same thing twice)."""
+    test the same thing twice), and --network-out writes, from the refined pass, exactly the
+    labels of a --no-refine run."""
     seq, model = core_data["sequence"], core_data["lively"]
-    for name, flag in (("on", []), ("off", ["--no-refine"])):
+    for name, flag in (("on", ["--network-out", tmp_path / "net"]), ("off", ["--no-refine"])):
         run_checked([offline_bin, "--model", model, "--sequence", seq, "--out", tmp_path / name, "--quiet", *flag],
                     timeout=900)
-    changed = sum(int((np.fromfile(p, np.uint32) != np.fromfile(tmp_path / "off" / "predictions" / p.name,
-                                                                 np.uint32)).sum())
-                  for p in (tmp_path / "on" / "predictions").glob("*.label"))
-    assert changed > 0
+    refined = sorted((tmp_path / "on" / "predictions").glob("*.label"))
+    labels = {name: [np.fromfile(tmp_path / name / "predictions" / p.name, np.uint32) for p in refined]
+              for name in ("on", "off", "net")}
+    assert sum(int((a != b).sum()) for a, b in zip(labels["on"], labels["off"])) > 0
+    assert len(list((tmp_path / "net" / "predictions").iterdir())) == len(refined)
+    assert all(np.array_equal(a, b) for a, b in zip(labels["net"], labels["off"]))
 
 
 def test_offline_errors_exit_2(offline_bin, core_data, tmp_path):

@@ -43,25 +43,20 @@ def _model_stamp(model) -> str:
 def predictions(model, sequence, work: Path, refine=True, engine="python", offline=None, last=None) -> Path:
     """Folder with predictions/ (and boxes/) of a model on a sequence (computed once).
 
-    The Python side writes the labels before refinement in the same pass (``network/``), so
-    asking for refine=False after refine=True (or the other way round) costs nothing more.
+    Both engines write the labels before refinement in the same pass (``network/``), so asking
+    for refine=False after refine=True (or the other way round) costs nothing more.
     """
-    stamp, seq = _model_stamp(model), Path(sequence).resolve()
-    if engine == "python":
-        out = work / "predictions" / _key(stamp, seq, "python+network", last)
-        if not (out / "timing.json").exists():
+    out = work / "predictions" / _key(_model_stamp(model), Path(sequence).resolve(), engine + "+network", last)
+    if not (out / "timing.json").exists():
+        if engine == "python":
             predict_sequence(model, sequence, out, refine=True, last=last, progress=False, network_dir=out / "network")
-        return out if refine else out / "network"
-    out = work / "predictions" / _key(stamp, seq, refine, engine, last)
-    if (out / "timing.json").exists():
-        return out
-    cmd = [str(offline), "--model", str(model), "--sequence", str(sequence), "--out", str(out), "--quiet"]
-    if not refine:
-        cmd.append("--no-refine")
-    if last is not None:
-        cmd += ["--last", str(last)]
-    subprocess.run(cmd, check=True, capture_output=True, text=True)
-    return out
+        else:
+            cmd = [str(offline), "--model", str(model), "--sequence", str(sequence), "--out", str(out),
+                   "--network-out", str(out / "network"), "--quiet"]
+            if last is not None:
+                cmd += ["--last", str(last)]
+            subprocess.run(cmd, check=True, capture_output=True, text=True)
+    return out if refine else out / "network"
 
 
 def exported(checkpoint, work: Path) -> Path:
