@@ -98,7 +98,7 @@ def _report(args) -> int:
     notes = Path(args.notes).read_text() if args.notes else ""
     out = write_report(args.model, args.data, args.out, args.work, args.figures, offline=args.offline,
                        ablation_runs=args.ablation_runs, real_kitti=args.real_kitti, scans=args.scans,
-                       ablation_scans=args.ablation_scans, training_notes=notes)
+                       ablation_scans=args.ablation_scans, training_notes=notes, training_run=args.training_run)
     print(f"wrote {out}")
     return 0
 
@@ -198,6 +198,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--real-kitti", default=None, help="the real sequence folder (../shared/data/...)")
     rp.add_argument("--scans", type=int, default=None, help="the first SCANS scans of every test sequence (default all)")
     rp.add_argument("--ablation-scans", type=int, default=80, help="the first K scans of every test sequence")
+    rp.add_argument("--training-run", default=None, help="the model's fit run folder (config.json, log.csv)")
     rp.add_argument("--notes", default=None, help="markdown file inserted after the title (training details)")
     rp.set_defaults(run=_report)
 

@@ -36,14 +36,16 @@ def test_report_writes_every_section(tmp_path, sim_vlp16, tiny_cfg):
     cfg = dict(tiny_cfg, train=dict(tiny_cfg["train"], epochs=1))
     fit(cfg, [sim_vlp16], [sim_vlp16], tmp_path / "ablation" / "ablation_no_instances", progress=False, max_steps=1)
     md = write_report(model, data, tmp_path / "RESULTS.md", tmp_path / "work", tmp_path / "figures",
-                      ablation_runs=tmp_path / "ablation", scans=6, ablation_scans=6, training_notes="NOTES\n")
+                      ablation_runs=tmp_path / "ablation", scans=6, ablation_scans=6, training_notes="NOTES\n",
+                      training_run=tmp_path / "ablation" / "ablation_no_instances")
     text = md.read_text()
     for heading in ["## Moving IoU on the simulated test sequences", "## Box detection", "## Ablation",
-                    "## Generalisation", "## Pictures", "NOTES"]:
+                    "## Generalisation", "## Pictures", "NOTES", "## Training"]:
         assert heading in text, heading
     assert re.search(r"^\| 10 \(.*\) \| 6 \| \d\.\d{3} \| \d\.\d{3} \| – \|", text, re.M)  # no C++ column here
     assert "| + detection and fusion, no instances | 1 |" in text  # trained: 1 step, evaluated
     assert "| MotionNet only | not trained |" in text
+    assert re.search(r"^\| 0 \| 1 \| \d+\.\d{3} \|", text, re.M)  # the training run's epoch 0
     pictures = list((tmp_path / "figures").glob("*.png"))
     assert pictures and all(p.stat().st_size > 1000 for p in pictures)
     assert f"figures/{pictures[0].name}" in text
