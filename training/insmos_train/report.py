@@ -92,7 +92,7 @@ def test_table(model, sequences, work, offline, last=None) -> tuple[str, dict]:
         merged["python_norefine"].append(py_raw)
         cpp = None
         if offline:
-            cpp = evaluate(predictions(model, seq, work, engine="cpp", offline=offline, last=last), seq)
+            cpp = evaluate(predictions(sequence=seq, work=work, last=last, **_engine(model, work, offline)), seq)
             merged["cpp"].append(cpp)
         name = Path(seq).name
         rows.append(f"| {name} ({_scenario(seq)}) | {py['scans']} | {_fmt(py_raw['moving_iou'])} | "
