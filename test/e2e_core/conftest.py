@@ -7,20 +7,22 @@ import pytest
 from e2e_core_harness import TRAIN, find_binary, make_lively_model, missing_binary_reason, run_checked
 
 
+def built_binary(name: str):
+    """The built tool, or a skip that says where it was looked for."""
+    path = find_binary(name)
+    if path is None:
+        pytest.skip(missing_binary_reason(name))
+    return path
+
+
 @pytest.fixture(scope="session")
 def offline_bin():
-    path = find_binary("insmos_offline")
-    if path is None:
-        pytest.skip(missing_binary_reason("insmos_offline"))
-    return path
+    return built_binary("insmos_offline")
 
 
 @pytest.fixture(scope="session")
 def core_tests_bin():
-    path = find_binary("insmos_core_tests")
-    if path is None:
-        pytest.skip(missing_binary_reason("insmos_core_tests"))
-    return path
+    return built_binary("insmos_core_tests")
 
 
 @pytest.fixture(scope="session")

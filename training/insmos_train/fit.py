@@ -143,11 +143,12 @@ def fit(cfg: dict, train_roots, val_roots, out_dir, device="auto", resume=False,
     optimizer = torch.optim.Adam(model.parameters(), lr=tcfg["lr"], weight_decay=tcfg["weight_decay"])
     scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=tcfg["lr_decay"])
     start_epoch, best, history = 0, -1.0, []
-    if init and not (resume and (out_dir / "last.pt").exists()):
+    resuming = resume and (out_dir / "last.pt").exists()
+    if init and not resuming:  # a resumed run has its own tensors
         copied, total = warm_start(model, init)
         if ctx.main:
             print(f"initialised {copied} of {total} tensors from {init}")
-    if resume and (out_dir / "last.pt").exists():
+    if resuming:
         state = load_checkpoint(out_dir / "last.pt", map_location=ctx.device)
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
