@@ -32,7 +32,7 @@ def _dataset(args) -> int:
 def _evaluate(args) -> int:
     from .evaluate import dump_json, evaluate, format_report
 
-    result = evaluate(args.predictions, args.sequence)
+    result = evaluate(args.predictions, args.sequence, first=args.first)
     print(dump_json(result) if args.json else format_report(result))
     return 0
 
@@ -98,7 +98,8 @@ def _report(args) -> int:
     notes = Path(args.notes).read_text() if args.notes else ""
     out = write_report(args.model, args.data, args.out, args.work, args.figures, offline=args.offline,
                        ablation_runs=args.ablation_runs, real_kitti=args.real_kitti, scans=args.scans,
-                       ablation_scans=args.ablation_scans, training_notes=notes, training_run=args.training_run)
+                       ablation_scans=args.ablation_scans, training_notes=notes, training_run=args.training_run,
+                       warmup=args.warmup)
     print(f"wrote {out}")
     return 0
 
@@ -140,6 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("evaluate", help="moving IoU (and box AP) of predictions against a sequence's labels")
     e.add_argument("--predictions", required=True, help="folder with predictions/*.label [and boxes/*.txt]")
     e.add_argument("--sequence", required=True, help="sequence folder with labels/ (and boxes/)")
+    e.add_argument("--first", type=int, default=0, help="count scans from this index on (skip a warm-up)")
     e.add_argument("--json", action="store_true")
     e.set_defaults(run=_evaluate)
 
@@ -196,8 +198,11 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--offline", default=None, help="insmos_offline binary for the C++ column")
     rp.add_argument("--ablation-runs", default=None, help="folder with one fit run per ablation config")
     rp.add_argument("--real-kitti", default=None, help="the real sequence folder (../shared/data/...)")
-    rp.add_argument("--scans", type=int, default=None, help="the first SCANS scans of every test sequence (default all)")
-    rp.add_argument("--ablation-scans", type=int, default=80, help="the first K scans of every test sequence")
+    rp.add_argument("--scans", type=int, default=None, help="SCANS scans of every simulated sequence (default all)")
+    rp.add_argument("--ablation-scans", type=int, default=80, help="K scans of every test sequence for the ablation")
+    rp.add_argument("--warmup", type=int, default=0,
+                    help="predict but do not count the first W scans of every simulated sequence (W = N - 1 = 9: "
+                         "every counted scan has a full window); --scans counts from there")
     rp.add_argument("--training-run", default=None, help="the model's fit run folder (config.json, log.csv)")
     rp.add_argument("--notes", default=None, help="markdown file inserted after the title (training details)")
     rp.set_defaults(run=_report)

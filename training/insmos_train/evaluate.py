@@ -9,9 +9,11 @@ from .data.kitti import Sequence, mos_class, read_label
 from .metrics import BevAP, MovingIoU
 
 
-def evaluate(predictions_dir, sequence_dir) -> dict:
+def evaluate(predictions_dir, sequence_dir, first: int = 0) -> dict:
     """``predictions_dir`` holds ``predictions/*.label`` (or ``labels/*.label``, or the .label files
-    directly) and, optionally, ``boxes/*.txt``. Every labelled scan with a prediction counts; missing predictions are an error."""
+    directly) and, optionally, ``boxes/*.txt``. Every labelled scan with a prediction counts, except
+    those before scan index ``first`` (a warm-up whose windows are still short); a prediction for a
+    scan the sequence does not have is an error."""
     predictions_dir = Path(predictions_dir)
     label_dir = predictions_dir
     for sub in ("predictions", "labels"):  # a prediction folder, or a sequence folder itself
@@ -29,7 +31,7 @@ def evaluate(predictions_dir, sequence_dir) -> dict:
         if frame not in seq.frames:
             raise ValueError(f"{label_dir / (frame + '.label')}: no scan {frame} in {seq.dir}")
         i = seq.index(frame)
-        if not seq.has_labels(i):
+        if i < first or not seq.has_labels(i):
             continue
         semantic, _ = read_label(label_dir / f"{frame}.label")
         iou.add(mos_class(semantic) == 2, seq.mos_labels(i))

@@ -83,16 +83,16 @@ def _timing(folder: Path) -> float:
     return json.loads((folder / "timing.json").read_text()).get("median_total_ms") or float("nan")
 
 
-def test_table(model, sequences, work, offline, last=None) -> tuple[str, dict]:
+def test_table(model, sequences, work, offline, last=None, first=0) -> tuple[str, dict]:
     rows, merged = [], {"python": [], "cpp": [], "python_norefine": []}
     for seq in sequences:
-        py = evaluate(predictions(model, seq, work, last=last), seq)
-        py_raw = evaluate(predictions(model, seq, work, refine=False, last=last), seq)
+        py = evaluate(predictions(model, seq, work, last=last), seq, first)
+        py_raw = evaluate(predictions(model, seq, work, refine=False, last=last), seq, first)
         merged["python"].append(py)
         merged["python_norefine"].append(py_raw)
         cpp = None
         if offline:
-            cpp = evaluate(predictions(sequence=seq, work=work, last=last, **_engine(model, work, offline)), seq)
+            cpp = evaluate(predictions(sequence=seq, work=work, last=last, **_engine(model, work, offline)), seq, first)
             merged["cpp"].append(cpp)
         name = Path(seq).name
         rows.append(f"| {name} ({_scenario(seq)}) | {py['scans']} | {_fmt(py_raw['moving_iou'])} | "
@@ -122,6 +122,41 @@ def ap_table(merged_python: list[dict]) -> str:
     return "\n".join(lines)
 
 
+# Ground-truth groups of the "what is called moving" table: (name, SemanticKITTI ids); the rest
+# of the ids (ground, buildings, vegetation, poles, ...) make the last row.
+POINT_GROUPS = [
+    ("parked car", (10, 13, 18)), ("moving car", (252, 257, 258)),
+    ("standing person", (30,)), ("walking person", (254,)),
+    ("parked bicycle, standing cyclist", (11, 31, 32)), ("moving cyclist", (253, 255)),
+]
+
+
+def moving_share_table(model, sequences, work, last=None, first=0) -> str:
+    """Share of the points of each ground-truth group that the model calls moving, before and
+    after refinement: where the false positives (and the misses) are."""
+    groups = POINT_GROUPS + [("everything else", ())]
+    counts = np.zeros((len(groups), 3), np.int64)  # points, moving (network), moving (+ refinement)
+    lookup = np.full(1 << 16, len(groups) - 1, np.int64)
+    for g, (_, ids) in enumerate(POINT_GROUPS):
+        lookup[list(ids)] = g
+    for seq_dir in sequences:
+        seq = Sequence(seq_dir)
+        refined, network = predictions(model, seq_dir, work, last=last), predictions(model, seq_dir, work, refine=False, last=last)
+        for frame in sorted(p.stem for p in (refined / "predictions").glob("*.label")):
+            i = seq.index(frame)
+            if i < first or not seq.has_labels(i):
+                continue
+            group = lookup[seq.labels(i)[0]]  # predictions cover every point of the scan
+            for column, folder in ((1, network), (2, refined)):
+                moving = mos_class(read_label(folder / "predictions" / f"{frame}.label")[0]) == 2
+                counts[:, column] += np.bincount(group[moving], minlength=len(groups))
+            counts[:, 0] += np.bincount(group, minlength=len(groups))
+    lines = ["| ground truth | points | called moving, network | called moving, + refinement |", "|---|---|---|---|"]
+    for (name, _), (n, net, ref) in zip(groups, counts):
+        lines.append(f"| {name} | {n} | {_fmt(net / n if n else float('nan'), 2)} | {_fmt(ref / n if n else float('nan'), 2)} |")
+    return "\n".join(lines)
+
+
 def _scenario(seq) -> str:
     marker = Path(seq) / "simulated.json"
     if marker.exists():
@@ -138,12 +173,12 @@ def _engine(model, work, offline) -> dict:
     return dict(model=model, engine="python")
 
 
-def generalization_table(model, sequences, work, offline=None, last=None) -> str:
+def generalization_table(model, sequences, work, offline=None, last=None, first=0) -> str:
     lines = ["| test sequence | sensor, scenario | scans | moving IoU (+ refinement) | network only |", "|---|---|---|---|---|"]
     run = _engine(model, work, offline)
     for seq in sequences:
-        r = evaluate(predictions(sequence=seq, work=work, last=last, **run), seq)
-        raw = evaluate(predictions(sequence=seq, work=work, refine=False, last=last, **run), seq)
+        r = evaluate(predictions(sequence=seq, work=work, last=last, **run), seq, first)
+        raw = evaluate(predictions(sequence=seq, work=work, refine=False, last=last, **run), seq, first)
         lines.append(f"| {Path(seq).name} | {_scenario(seq)} | {r['scans']} | {_fmt(r['moving_iou'])} | {_fmt(raw['moving_iou'])} |")
     return "\n".join(lines)
 
@@ -160,7 +195,7 @@ def _budget(run_dir: Path) -> str:
     return f"{steps} | {_fmt(max(float(r.get('val_moving_iou') or 'nan') for r in rows))}"
 
 
-def ablation_table(runs_root: Path, sequences, work, last, offline=None) -> str:
+def ablation_table(runs_root: Path, sequences, work, last, offline=None, first=0) -> str:
     lines = ["| variant | steps | val IoU | moving IoU, network | moving IoU, + refinement |", "|---|---|---|---|---|"]
     for folder, description in ABLATION_ROWS:
         ckpt = runs_root / folder / "best.pt"
@@ -168,8 +203,8 @@ def ablation_table(runs_root: Path, sequences, work, last, offline=None) -> str:
             lines.append(f"| {description} | not trained | | | |")
             continue
         run = _engine(ckpt, work, offline)
-        raw = [evaluate(predictions(sequence=s, work=work, refine=False, last=last, **run), s) for s in sequences]
-        ref = [evaluate(predictions(sequence=s, work=work, refine=True, last=last, **run), s) for s in sequences]
+        raw = [evaluate(predictions(sequence=s, work=work, refine=False, last=last, **run), s, first) for s in sequences]
+        ref = [evaluate(predictions(sequence=s, work=work, refine=True, last=last, **run), s, first) for s in sequences]
         lines.append(f"| {description} | {_budget(runs_root / folder)} | {_fmt(_merged_iou(raw))} | {_fmt(_merged_iou(ref))} |")
     return "\n".join(lines)
 
@@ -250,16 +285,28 @@ def training_section(run_dir: Path) -> str:
     return "\n".join(lines)
 
 
+def _which(scans, warmup) -> str:
+    """The scans a table counts, in words."""
+    if not warmup:
+        return ("every scan" if scans is None else f"the first {scans} scans") + \
+            " (the first N - 1 scans of a sequence have shorter windows, as at the start of any run)"
+    counted = "every scan" if scans is None else f"{scans} scans"
+    return (f"{counted} from scan {warmup} on (scans 0..{warmup - 1} are predicted too, to fill the window, "
+            "but not counted: every counted scan has a full window)")
+
+
 def write_report(model, data_root, out_md, work, figures, offline=None, ablation_runs=None, real_kitti=None,
-                 scans=None, ablation_scans=80, training_notes="", training_run=None) -> Path:
+                 scans=None, ablation_scans=80, training_notes="", training_run=None, warmup=0) -> Path:
+    """``scans``: the scans counted in every simulated sequence, after ``warmup`` scans that are
+    predicted (they fill the window) but not counted."""
     data_root, work, figures = Path(data_root), Path(work), Path(figures)
     figures.mkdir(parents=True, exist_ok=True)
     test = sorted(str(p) for p in (data_root / "test" / "sequences").iterdir())
     general = sorted(str(p) for p in (data_root / "generalization" / "sequences").iterdir()) \
         if (data_root / "generalization").is_dir() else []
-    last = None if scans is None else scans - 1
-    which = "every scan" if scans is None else f"the first {scans} scans"
-    table, merged = test_table(model, test, work, offline, last)
+    last = None if scans is None else warmup + scans - 1
+    which = _which(scans, warmup)
+    table, merged = test_table(model, test, work, offline, last, warmup)
     engine = "the C++ core (`insmos_offline`, exported models)" if offline else "the Python reference"
     parts = [f"# Results\n\nGenerated by `train.py report` on {datetime.date.today().isoformat()} "
              f"for `{Path(model).name}`; every number below was computed by that command.\n",
@@ -267,19 +314,22 @@ def write_report(model, data_root, out_md, work, figures, offline=None, ablation
              *(["## Training\n", training_section(training_run), ""] if training_run else []),
              "## Moving IoU on the simulated test sequences\n",
              f"{which.capitalize()} of every test sequence, the Python reference and the C++ core on the same "
-             "scans. IoU is over all points of those scans (the first N - 1 scans of a sequence have "
-             "shorter windows, as at the start of any run).\n", table, "",
+             "scans. IoU is over all points of those scans.\n", table, "",
+             "## What is called moving\n",
+             f"The share of the points of each ground-truth group that the default model calls moving (Python, the "
+             f"scans of the table above). Ideally 0 for the parked and standing groups and 1 for the moving ones.\n",
+             moving_share_table(model, test, work, last, warmup), "",
              "## Box detection (BEV AP on the test sequences)\n", ap_table(merged["python"]), ""]
     if ablation_runs:
         parts += ["## Ablation (the shape of the paper's Table IV)\n",
                   f"Every variant trained with the same budget (steps; see the training notes), evaluated by "
-                  f"{engine} on the first {ablation_scans} scans of every test sequence; "
+                  f"{engine} on {_which(ablation_scans, warmup)} of every test sequence; "
                   "\"val IoU\" is the validation moving IoU at the end of its training.\n",
-                  ablation_table(Path(ablation_runs), test, work, ablation_scans - 1, offline), ""]
+                  ablation_table(Path(ablation_runs), test, work, warmup + ablation_scans - 1, offline, warmup), ""]
     if general:
         parts += ["## Generalisation to other sensors (trained on hdl64 only, no fine-tuning)\n",
                   f"{which.capitalize()} of every sequence, by {engine}.\n",
-                  generalization_table(model, general, work, offline, last), ""]
+                  generalization_table(model, general, work, offline, last, warmup), ""]
     if real_kitti:
         parts += ["## The real SemanticKITTI scans in ../shared/data\n",
                   real_kitti_section(model, real_kitti, work, figures, offline), ""]

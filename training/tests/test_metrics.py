@@ -8,6 +8,7 @@ import pytest
 
 from insmos_train.data import kitti
 from insmos_train.data.boxes import write_boxes
+from insmos_train.evaluate import evaluate
 from insmos_train.metrics import BevAP, MovingIoU
 
 TRAIN_PY = Path(__file__).resolve().parents[1] / "train.py"
@@ -65,3 +66,17 @@ def test_evaluate_reports_missing_scans_clearly(tmp_path):
     run = subprocess.run([sys.executable, str(TRAIN_PY), "evaluate", "--predictions", str(pred.parent),
                           "--sequence", str(seq)], capture_output=True, text=True)
     assert run.returncode == 2 and "no scan 000007" in run.stderr
+
+
+def test_evaluate_first_skips_the_warm_up_scans(tmp_path):
+    """--first: the scans before it are not counted (their windows are still short)."""
+    seq = make_sequence(tmp_path)
+    n = len(kitti.Sequence(seq))
+    pred = tmp_path / "pred" / "predictions"
+    for i, frame in enumerate(kitti.Sequence(seq).frames):
+        truth = kitti.Sequence(seq).mos_labels(i) == 2
+        kitti.write_prediction(pred / f"{frame}.label", ~truth if i == 0 else truth)  # scan 0 all wrong
+    everything = evaluate(pred.parent, seq)
+    warm = evaluate(pred.parent, seq, first=1)
+    assert everything["scans"] == n and warm["scans"] == n - 1
+    assert everything["moving_iou"] < 1.0 and warm["moving_iou"] == 1.0

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from insmos_train.data.kitti import read_label
+from insmos_train.data.kitti import Sequence, read_label
 from insmos_train.export import export_model
 from insmos_train.fit import fit
 from insmos_train.model import InsMOS
@@ -36,13 +36,20 @@ def test_report_writes_every_section(tmp_path, sim_vlp16, tiny_cfg):
     cfg = dict(tiny_cfg, train=dict(tiny_cfg["train"], epochs=1))
     fit(cfg, [sim_vlp16], [sim_vlp16], tmp_path / "ablation" / "ablation_no_instances", progress=False, max_steps=1)
     md = write_report(model, data, tmp_path / "RESULTS.md", tmp_path / "work", tmp_path / "figures",
-                      ablation_runs=tmp_path / "ablation", scans=6, ablation_scans=6, training_notes="NOTES\n",
-                      training_run=tmp_path / "ablation" / "ablation_no_instances")
+                      ablation_runs=tmp_path / "ablation", scans=4, ablation_scans=4, training_notes="NOTES\n",
+                      training_run=tmp_path / "ablation" / "ablation_no_instances", warmup=2)
     text = md.read_text()
     for heading in ["## Moving IoU on the simulated test sequences", "## Box detection", "## Ablation",
-                    "## Generalisation", "## Pictures", "NOTES", "## Training"]:
+                    "## Generalisation", "## Pictures", "NOTES", "## Training", "## What is called moving"]:
         assert heading in text, heading
-    assert re.search(r"^\| 10 \(.*\) \| 6 \| \d\.\d{3} \| \d\.\d{3} \| – \|", text, re.M)  # no C++ column here
+    # 4 scans counted after a warm-up of 2; no C++ column here
+    assert re.search(r"^\| 10 \(.*\) \| 4 \| \d\.\d{3} \| \d\.\d{3} \| – \|", text, re.M)
+    assert "4 scans from scan 2 on" in text
+    # the "what is called moving" table counts every point of the 4 counted scans, once
+    seq = Sequence(sim_vlp16)
+    counted = sum(len(seq.labels(i)[0]) for i in range(2, 6))
+    rows = re.findall(r"^\| (?:parked|moving|standing|walking|everything)[^|]*\| (\d+) \| ([\d.–]+) \| ([\d.–]+) \|", text, re.M)
+    assert len(rows) == 7 and sum(int(n) for n, _, _ in rows) == counted
     assert "| + detection and fusion, no instances | 1 |" in text  # trained: 1 step, evaluated
     assert "| MotionNet only | not trained |" in text
     assert re.search(r"^\| 0 \| 1 \| \d+\.\d{3} \|", text, re.M)  # the training run's epoch 0
