@@ -313,11 +313,11 @@ def write_report(model, data_root, out_md, work, figures, offline=None, ablation
              training_notes,
              *(["## Training\n", training_section(training_run), ""] if training_run else []),
              "## Moving IoU on the simulated test sequences\n",
-             f"{which.capitalize()} of every test sequence, the Python reference and the C++ core on the same "
+             f"{which[:1].upper() + which[1:]} of every test sequence, the Python reference and the C++ core on the same "
              "scans. IoU is over all points of those scans.\n", table, "",
              "## What is called moving\n",
-             f"The share of the points of each ground-truth group that the default model calls moving (Python, the "
-             f"scans of the table above). Ideally 0 for the parked and standing groups and 1 for the moving ones.\n",
+             "The share of the points of each ground-truth group that the default model calls moving (Python, the "
+             "scans of the table above). Ideally 0 for the parked and standing groups and 1 for the moving ones.\n",
              moving_share_table(model, test, work, last, warmup), "",
              "## Box detection (BEV AP on the test sequences)\n", ap_table(merged["python"]), ""]
     if ablation_runs:
@@ -328,7 +328,7 @@ def write_report(model, data_root, out_md, work, figures, offline=None, ablation
                   ablation_table(Path(ablation_runs), test, work, warmup + ablation_scans - 1, offline, warmup), ""]
     if general:
         parts += ["## Generalisation to other sensors (trained on hdl64 only, no fine-tuning)\n",
-                  f"{which.capitalize()} of every sequence, by {engine}.\n",
+                  f"{which[:1].upper() + which[1:]} of every sequence, by {engine}.\n",
                   generalization_table(model, general, work, offline, last, warmup), ""]
     if real_kitti:
         parts += ["## The real SemanticKITTI scans in ../shared/data\n",
