@@ -9,30 +9,42 @@ from .data.kitti import Sequence, mos_class, read_label
 from .metrics import BevAP, MovingIoU
 
 
-def evaluate(predictions_dir, sequence_dir, first: int = 0) -> dict:
-    """``predictions_dir`` holds ``predictions/*.label`` (or ``labels/*.label``, or the .label files
-    directly) and, optionally, ``boxes/*.txt``. Every labelled scan with a prediction counts, except
-    those before scan index ``first`` (a warm-up whose windows are still short); a prediction for a
-    scan the sequence does not have is an error."""
+def label_folder(predictions_dir) -> Path:
+    """Where the .label files of a prediction folder (or of a sequence folder itself) are."""
     predictions_dir = Path(predictions_dir)
-    label_dir = predictions_dir
-    for sub in ("predictions", "labels"):  # a prediction folder, or a sequence folder itself
+    for sub in ("predictions", "labels"):
         if (predictions_dir / sub).is_dir():
-            label_dir = predictions_dir / sub
-            break
-    box_dir = predictions_dir / "boxes"
-    seq = Sequence(sequence_dir)
-    iou, ap = MovingIoU(), BevAP()
-    scans = with_boxes = 0
+            return predictions_dir / sub
+    return predictions_dir
+
+
+def counted_scans(label_dir, seq: Sequence, first: int = 0) -> list[tuple[str, int]]:
+    """(frame, scan index) of the predictions that count: labelled scans from index ``first`` on
+    (the scans before are a warm-up whose windows are still short). A prediction for a scan the
+    sequence does not have is an error."""
+    label_dir = Path(label_dir)
     predicted = sorted(p.stem for p in label_dir.glob("*.label"))
     if not predicted:
         raise FileNotFoundError(f"{label_dir}: no .label predictions")
+    counted = []
     for frame in predicted:
         if frame not in seq.frames:
             raise ValueError(f"{label_dir / (frame + '.label')}: no scan {frame} in {seq.dir}")
         i = seq.index(frame)
-        if i < first or not seq.has_labels(i):
-            continue
+        if i >= first and seq.has_labels(i):
+            counted.append((frame, i))
+    return counted
+
+
+def evaluate(predictions_dir, sequence_dir, first: int = 0) -> dict:
+    """``predictions_dir`` holds ``predictions/*.label`` (or ``labels/*.label``, or the .label files
+    directly) and, optionally, ``boxes/*.txt``; the scans of :func:`counted_scans` count."""
+    label_dir = label_folder(predictions_dir)
+    box_dir = Path(predictions_dir) / "boxes"
+    seq = Sequence(sequence_dir)
+    iou, ap = MovingIoU(), BevAP()
+    scans = with_boxes = 0
+    for frame, i in counted_scans(label_dir, seq, first):
         semantic, _ = read_label(label_dir / f"{frame}.label")
         iou.add(mos_class(semantic) == 2, seq.mos_labels(i))
         scans += 1

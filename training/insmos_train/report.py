@@ -17,7 +17,7 @@ import numpy as np
 
 from .data.boxes import CLASS_NAMES, read_boxes
 from .data.kitti import Sequence, mos_class, read_label
-from .evaluate import evaluate
+from .evaluate import counted_scans, evaluate, label_folder
 from .export import export_model, load_any
 from .predict import predict_sequence
 
@@ -142,10 +142,7 @@ def moving_share_table(model, sequences, work, last=None, first=0) -> str:
     for seq_dir in sequences:
         seq = Sequence(seq_dir)
         refined, network = predictions(model, seq_dir, work, last=last), predictions(model, seq_dir, work, refine=False, last=last)
-        for frame in sorted(p.stem for p in (refined / "predictions").glob("*.label")):
-            i = seq.index(frame)
-            if i < first or not seq.has_labels(i):
-                continue
+        for frame, i in counted_scans(label_folder(refined), seq, first):
             group = lookup[seq.labels(i)[0]]  # predictions cover every point of the scan
             for column, folder in ((1, network), (2, refined)):
                 moving = mos_class(read_label(folder / "predictions" / f"{frame}.label")[0]) == 2

@@ -71,10 +71,11 @@ def test_evaluate_reports_missing_scans_clearly(tmp_path):
 def test_evaluate_first_skips_the_warm_up_scans(tmp_path):
     """--first: the scans before it are not counted (their windows are still short)."""
     seq = make_sequence(tmp_path)
-    n = len(kitti.Sequence(seq))
+    sequence = kitti.Sequence(seq)
+    n = len(sequence)
     pred = tmp_path / "pred" / "predictions"
-    for i, frame in enumerate(kitti.Sequence(seq).frames):
-        truth = kitti.Sequence(seq).mos_labels(i) == 2
+    for i, frame in enumerate(sequence.frames):
+        truth = sequence.mos_labels(i) == 2
         kitti.write_prediction(pred / f"{frame}.label", ~truth if i == 0 else truth)  # scan 0 all wrong
     everything = evaluate(pred.parent, seq)
     warm = evaluate(pred.parent, seq, first=1)
