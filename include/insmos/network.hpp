@@ -13,6 +13,7 @@
 #include <Eigen/Core>
 
 #include "insmos/box_ops.hpp"      // Detections
+#include "insmos/decision.hpp"     // Logits
 #include "insmos/dense_conv.hpp"   // DenseTensor
 #include "insmos/kitti_io.hpp"     // Box
 #include "insmos/scan_window.hpp"  // Window
@@ -22,8 +23,6 @@ namespace insmos {
 
 class Model;       // model.hpp: the loaded NAME.json + NAME.safetensors
 class ThreadPool;  // thread_pool.hpp
-
-using Logits = Eigen::Matrix<float, Eigen::Dynamic, 3, Eigen::RowMajor>;
 
 /// Milliseconds per stage, in run order; the entries are disjoint (they add up to the pass).
 using StageTimes = std::vector<std::pair<std::string, double>>;

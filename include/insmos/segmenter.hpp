@@ -12,6 +12,7 @@
 
 #include <Eigen/Geometry>
 
+#include "insmos/decision.hpp"    // DecisionConfig
 #include "insmos/kitti_io.hpp"  // PointsXYZI, Box
 
 namespace insmos {
@@ -39,6 +40,7 @@ struct ModelInfo {
   double max_range = 150.0;               // points farther from their sensor are not used (m)
   std::vector<std::string> class_names;   // detection classes, index = Box::cls
   RefinementConfig refinement;            // the model's refinement defaults
+  DecisionConfig decision;                // how logits become moving labels (argmax if the model has none)
 };
 
 struct SegmenterConfig {

@@ -188,6 +188,29 @@ ModelConfig parse_config(const Fields& cfg) {
   return c;
 }
 
+// Optional (models exported before train.py calibrate have none: the paper's argmax).
+DecisionConfig parse_decision(const Fields& cfg) {
+  DecisionConfig c;
+  if (!cfg.has("decision")) return c;
+  const Fields d = cfg.section("decision");
+  const std::string rule = d.string("rule");
+  if (rule == "argmax") {
+    c.rule = DecisionConfig::Rule::kArgmax;
+  } else if (rule == "threshold") {
+    c.rule = DecisionConfig::Rule::kThreshold;
+  } else {
+    d.fail(d.name("rule"), "is \"" + rule + "\", expected \"argmax\" or \"threshold\"");
+  }
+  c.moving_threshold = d.number("moving_threshold");
+  c.motion_head_weight = d.number("motion_head_weight");
+  try {
+    validate(c);
+  } catch (const std::invalid_argument& e) {
+    cfg.fail(cfg.name("decision"), e.what());
+  }
+  return c;
+}
+
 RefinementConfig parse_refinement(const Fields& r) {
   RefinementConfig c;
   c.alpha0 = r.number("alpha0");
@@ -392,6 +415,7 @@ Model::Model(const std::string& json_path) {
   }
   if (config_.detector.enabled) info_.class_names = config_.detector.classes;
   info_.refinement = parse_refinement(cfg.section("refinement"));
+  info_.decision = parse_decision(cfg);
 
   // The manifest of the .json and the safetensors header must both hold every needed tensor.
   const Manifest expected = expected_tensors(config_);

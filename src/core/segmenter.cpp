@@ -24,21 +24,6 @@ double ms_since(Clock::time_point t) {
   return std::chrono::duration<double, std::milli>(Clock::now() - t).count();
 }
 
-// moving_label of model.py: argmax == 2 with the first maximum winning (0, 0, 0 is static).
-bool moving_label(const float* l) { return l[2] > l[0] && l[2] > l[1]; }
-
-// moving_probability of model.py: softmax(logits)[2] in float32, as PyTorch's CPU kernel computes
-// it (max, exp(x - max), sum in order, times the reciprocal). Its vectorised exp may differ from
-// std::exp by an ulp, so probabilities agree to ~1e-7, not always bit for bit.
-float moving_probability(const float* l) {
-  const float m = std::max(std::max(l[0], l[1]), l[2]);
-  const float e0 = std::exp(l[0] - m), e1 = std::exp(l[1] - m), e2 = std::exp(l[2] - m);
-  float s = e0 + e1;
-  s = s + e2;
-  const float r = 1.0f / s;
-  return e2 * r;
-}
-
 int checked_n_scans(int n) {
   if (n < 1) throw std::invalid_argument("Segmenter: n_scans must be >= 1, got " + std::to_string(n));
   return n;
@@ -109,13 +94,9 @@ SegmentationResult Segmenter::process(const PointsXYZI& points, const Eigen::Iso
 
   // ---- labels, refinement, instances
   const Clock::time_point t2 = Clock::now();
-  std::vector<uint8_t> net_moving(static_cast<std::size_t>(n_current));
-  std::vector<float> prob(static_cast<std::size_t>(n_current));
-  for (int64_t i = 0; i < n_current; ++i) {
-    const float* l = out.logits.data() + 3 * i;
-    net_moving[static_cast<std::size_t>(i)] = moving_label(l);
-    prob[static_cast<std::size_t>(i)] = moving_probability(l);
-  }
+  Decided decided = decide(s.model.info().decision, out.logits, out.motion_logits);
+  const std::vector<uint8_t>& net_moving = decided.moving;
+  const std::vector<float>& prob = decided.probability;
   const Eigen::Matrix4d pose_matrix = pose.matrix();
   std::vector<uint8_t> moving;
   std::vector<uint8_t> box_moving(out.boxes.size(), 0);

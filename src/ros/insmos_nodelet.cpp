@@ -101,9 +101,10 @@ void InsMOSNodelet::load_model() {
     throw std::runtime_error("insmos: cannot load the model '" + path + "': " + e.what());
   }
   const ModelInfo& info = segmenter_->model_info();
-  NODELET_INFO("model '%s' (%s): window of %d scans every %.3f s, refinement %s, %d threads",
+  NODELET_INFO("model '%s' (%s): window of %d scans every %.3f s, decision %s, refinement %s, %d threads",
                info.path.c_str(), info.name.c_str(), settings_.segmenter.n_scans.value_or(info.n_scans),
-               info.delta_t, settings_.segmenter.refine ? "on" : "off", settings_.segmenter.num_threads);
+               info.delta_t, describe(info.decision).c_str(), settings_.segmenter.refine ? "on" : "off",
+               settings_.segmenter.num_threads);
 }
 
 void InsMOSNodelet::start_reconfigure() {
@@ -140,6 +141,7 @@ void InsMOSNodelet::start_ros_io() {
   diagnostics_->add("InsMOS", [this](diagnostic_updater::DiagnosticStatusWrapper& status) {
     stats_.report(status);
     status.add("model", segmenter_->model_info().path);
+    status.add("decision", describe(segmenter_->model_info().decision));
     status.add("refine", settings_.segmenter.refine);
     std::lock_guard<std::mutex> lock(refinement_mutex_);
     const RefinementConfig& r = refinement_in_use_;

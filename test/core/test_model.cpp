@@ -292,6 +292,29 @@ TEST_F(ModelLoader, ConfigFieldMissingOrOfTheWrongType) {
   EXPECT_ERROR_HAS(msg, "config.detector.peak_kernel: must be odd");
 }
 
+TEST_F(ModelLoader, DecisionIsArgmaxWithoutASectionAndIsChecked) {
+  TinyModel t;
+  EXPECT_EQ(Model(t.write(dir_)).info().decision.rule, DecisionConfig::Rule::kArgmax);
+  TinyModel u;
+  u.header["config"]["decision"] = {{"rule", "threshold"}, {"moving_threshold", 0.75}, {"motion_head_weight", 0.5}};
+  const DecisionConfig d = Model(u.write(dir_)).info().decision;
+  EXPECT_EQ(d.rule, DecisionConfig::Rule::kThreshold);
+  EXPECT_DOUBLE_EQ(d.moving_threshold, 0.75);
+  EXPECT_DOUBLE_EQ(d.motion_head_weight, 0.5);
+  TinyModel v;
+  v.header["config"]["decision"] = {{"rule", "vote"}, {"moving_threshold", 0.5}, {"motion_head_weight", 0.0}};
+  EXPECT_ERROR_HAS(error_of(v.write(dir_)), "config.decision.rule: is \"vote\"");
+  TinyModel w;
+  w.header["config"]["decision"] = {{"rule", "threshold"}, {"moving_threshold", 1.5}, {"motion_head_weight", 0.0}};
+  EXPECT_ERROR_HAS(error_of(w.write(dir_)), "moving_threshold must be in [0, 1)");
+  TinyModel x;
+  x.header["config"]["decision"] = {{"rule", "argmax"}, {"moving_threshold", 0.5}, {"motion_head_weight", 0.5}};
+  EXPECT_ERROR_HAS(error_of(x.write(dir_)), "needs rule 'threshold'");
+  TinyModel y;
+  y.header["config"]["decision"] = {{"rule", "threshold"}, {"motion_head_weight", 0.5}};
+  EXPECT_ERROR_HAS(error_of(y.write(dir_)), "config.decision.moving_threshold: field is missing");
+}
+
 TEST_F(ModelLoader, NonFiniteWeightAndBadOffsets) {
   TinyModel t;
   t.values["detector.head.heatmap.bias"][1] = NAN;

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from e2e_core_harness import TRAIN, find_binary, make_lively_model, missing_binary_reason, run_checked
+from e2e_core_harness import TRAIN, find_binary, make_lively_model, missing_binary_reason, run_checked, with_decision
 
 
 def built_binary(name: str):
@@ -33,5 +33,8 @@ def core_data(tmp_path_factory):
                          "--quiet"], timeout=900)
     run_checked(TRAIN + ["init", "--config", "tiny", "--out", root / "model" / "tiny.json"], timeout=600)
     lively = make_lively_model(root / "model" / "lively.json")
+    # The same weights under a calibrated-style rule: two-head mean against a threshold (docs/TRAINING.md, "Calibration").
+    lively_threshold = with_decision(lively, root / "model" / "lively_threshold.json",
+                                     dict(rule="threshold", moving_threshold=0.3, motion_head_weight=0.5))
     return dict(root=root, sequence=root / "sim" / "sequences" / "00", tiny=root / "model" / "tiny.json",
-                lively=lively)
+                lively=lively, lively_threshold=lively_threshold)

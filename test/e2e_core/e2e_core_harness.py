@@ -4,6 +4,7 @@ name so that it never collides with test/e2e's or training/tests' helpers.
 """
 from __future__ import annotations
 
+import json
 import math
 import os
 import subprocess
@@ -66,3 +67,12 @@ def make_lively_model(out_json: Path, config: str = "tiny", seed: int = 0) -> Pa
         model.fusion.classifier.linear.bias.zero_()
     json_path, _ = export_model(model, out_json, dict(note=f"lively random weights ({config}, seed {seed}) for tests"))
     return json_path
+
+
+def with_decision(model_json: Path, out_json: Path, decision: dict) -> Path:
+    """A copy of an exported model's .json (same folder, same weights) with another decision rule."""
+    header = json.loads(Path(model_json).read_text())
+    header["config"]["decision"] = decision
+    out_json = Path(model_json).parent / Path(out_json).name
+    out_json.write_text(json.dumps(header, indent=1) + "\n")
+    return out_json

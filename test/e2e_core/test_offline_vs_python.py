@@ -57,9 +57,10 @@ def compare(cpp: Path, py: Path, scans: list[str]) -> dict:
 
 
 @pytest.mark.slow  # a PyTorch run over 10 scans: 1-3 min on 2 shared cores
-@pytest.mark.parametrize("refine", [True, False], ids=["refine", "no-refine"])
-def test_offline_matches_train_py_predict(offline_bin, core_data, tmp_path, refine):
-    seq, model = core_data["sequence"], core_data["lively"]
+@pytest.mark.parametrize("refine,model_key", [(True, "lively"), (False, "lively"), (True, "lively_threshold")],
+                         ids=["refine", "no-refine", "threshold-decision"])
+def test_offline_matches_train_py_predict(offline_bin, core_data, tmp_path, refine, model_key):
+    seq, model = core_data["sequence"], core_data[model_key]
     flag = [] if refine else ["--no-refine"]
     run_checked([offline_bin, "--model", model, "--sequence", seq, "--out", tmp_path / "cpp", "--threads", "2",
                  "--quiet", *flag], timeout=900)
@@ -94,6 +95,19 @@ def test_refinement_changes_labels_on_this_data(offline_bin, core_data, tmp_path
     assert sum(int((a != b).sum()) for a, b in zip(labels["on"], labels["off"])) > 0
     assert len(list((tmp_path / "net" / "predictions").iterdir())) == len(refined)
     assert all(np.array_equal(a, b) for a, b in zip(labels["net"], labels["off"]))
+
+
+def test_threshold_decision_changes_labels_on_this_data(offline_bin, core_data, tmp_path):
+    """The threshold rule (two-head mean > 0.3) labels points differently from argmax here, so the
+    threshold-decision case above compares something argmax does not."""
+    seq = core_data["sequence"]
+    for key in ("lively", "lively_threshold"):
+        run_checked([offline_bin, "--model", core_data[key], "--sequence", seq, "--out", tmp_path / key, "--quiet",
+                     "--no-refine"], timeout=900)
+    frames = sorted((tmp_path / "lively" / "predictions").glob("*.label"))
+    differ = sum(int((np.fromfile(p, np.uint32) != np.fromfile(tmp_path / "lively_threshold" / "predictions" / p.name,
+                                                               np.uint32)).sum()) for p in frames)
+    assert differ > 0
 
 
 def test_offline_errors_exit_2(offline_bin, core_data, tmp_path):

@@ -78,6 +78,15 @@ def _export(args) -> int:
     return 0
 
 
+def _calibrate(args) -> int:
+    from .calibrate import calibrate, format_result
+
+    result = calibrate(args.model, args.val_sequences, warmup=args.warmup, scans=args.scans, write=args.write)
+    print(format_result(result))
+    print(f"wrote the choice into {args.model}" if args.write else "(not written: add --write)")
+    return 0
+
+
 def _init(args) -> int:
     import torch
 
@@ -181,6 +190,15 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--first", type=int, default=0, help="first scan run before it (refinement history)")
     x.add_argument("--note", default=None, help="free text stored in the model's training info")
     x.set_defaults(run=_export)
+
+    c = sub.add_parser("calibrate", help="choose an exported model's decision threshold and refinement beta0 on "
+                                         "validation sequences (docs/TRAINING.md, Calibration) and write them into its .json")
+    c.add_argument("--model", required=True, help="exported NAME.json")
+    c.add_argument("val_sequences", nargs="+", help="validation sequence folders (SemanticKITTI layout, labelled)")
+    c.add_argument("--warmup", type=int, default=9, help="scans run but not counted at the start of each sequence")
+    c.add_argument("--scans", type=int, default=40, help="counted scans a sequence (from --warmup on)")
+    c.add_argument("--write", action="store_true", help="store the choice in the model's .json")
+    c.set_defaults(run=_calibrate)
 
     i = sub.add_parser("init", help="export an untrained model (random weights), e.g. for tests")
     i.add_argument("--config", default="tiny")

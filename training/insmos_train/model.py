@@ -17,6 +17,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from .decision import argmax_moving
 from .detector import Detector, empty_detections
 from .fusion import Fusion
 from .motion_net import MotionNet, window_tensor
@@ -63,13 +64,8 @@ class InsMOS(nn.Module):
         return out
 
 
-def moving_probability(logits: torch.Tensor) -> torch.Tensor:
-    return torch.softmax(logits.float(), dim=1)[:, 2]
-
-
-def moving_label(logits: torch.Tensor) -> torch.Tensor:
-    """Moving where the moving logit is the largest (ties: the first class wins, so 0,0,0 is static)."""
-    return torch.argmax(logits, dim=1) == 2
+# The paper's per-head rule (argmax); the deployed rule of a model is its ``decision`` (decision.py).
+moving_label = argmax_moving
 
 
 def count_parameters(module: nn.Module) -> int:

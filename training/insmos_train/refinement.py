@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .data.boxes import CAR, inside_box
+from .data.boxes import CAR, points_in_each_box
 
 
 @dataclass
@@ -45,7 +45,7 @@ class Refiner:
 
 def box_point_sets(xyz: np.ndarray, boxes: np.ndarray, z_lift: float) -> list[np.ndarray]:
     """Indices of the points inside each (lifted) box; a point may belong to several boxes."""
-    return [np.flatnonzero(inside_box(xyz, box, z_lift)) for box in np.asarray(boxes, np.float64).reshape(-1, 7)]
+    return points_in_each_box(xyz, boxes, z_lift)
 
 
 def refine(xyz, moving, prob, boxes, labels, pose, history: list[PastInstances], cfg: dict):

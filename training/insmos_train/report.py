@@ -17,6 +17,7 @@ import numpy as np
 
 from .data.boxes import CLASS_NAMES, read_boxes
 from .data.kitti import Sequence, mos_class, read_label
+from .decision import Decision
 from .evaluate import counted_scans, evaluate, label_folder
 from .export import export_model, load_any
 from .predict import predict_sequence
@@ -292,6 +293,28 @@ def _which(scans, warmup) -> str:
             "but not counted: every counted scan has a full window)")
 
 
+def decision_section(model) -> str:
+    """How the reported model turns logits into labels, and the validation scores that chose it."""
+    path = Path(model)
+    header = json.loads(path.read_text()) if path.suffix == ".json" else {}
+    decision = Decision.from_cfg(header.get("config", {}).get("decision"))
+    cal = header.get("calibration")
+    if decision.rule == "argmax":
+        text = "The model labels a point moving where its moving logit is the largest (the paper's argmax)"
+    else:
+        heads = ("the final head's moving probability" if decision.motion_head_weight == 0 else
+                 f"the mean of the final and MotionNet heads' moving probabilities (MotionNet weight "
+                 f"{decision.motion_head_weight:g})")
+        text = f"The model labels a point moving where {heads} exceeds {decision.moving_threshold:g}"
+    if not cal:
+        return text + "; it was not calibrated.\n"
+    seqs = ", ".join(Path(s).name for s in cal["validation"])
+    return (f"{text}, and its refinement uses beta0 = {header['config']['refinement']['beta0']:g}: both chosen by "
+            f"`train.py calibrate` on the validation sequences {seqs} ({cal['scans_counted']} scans from scan "
+            f"{cal['warmup']} on). Validation moving IoU: argmax {cal['argmax_iou']:.3f}, chosen rule "
+            f"{cal['network_iou']:.3f}, + refinement {cal['refined_iou']:.3f}. The test sequences took no part.\n")
+
+
 def write_report(model, data_root, out_md, work, figures, offline=None, ablation_runs=None, real_kitti=None,
                  scans=None, ablation_scans=80, training_notes="", training_run=None, warmup=0) -> Path:
     """``scans``: the scans counted in every simulated sequence, after ``warmup`` scans that are
@@ -311,7 +334,7 @@ def write_report(model, data_root, out_md, work, figures, offline=None, ablation
              *(["## Training\n", training_section(training_run), ""] if training_run else []),
              "## Moving IoU on the simulated test sequences\n",
              f"{which[:1].upper() + which[1:]} of every test sequence, the Python reference and the C++ core on the same "
-             "scans. IoU is over all points of those scans.\n", table, "",
+             "scans. IoU is over all points of those scans.\n", decision_section(model), table, "",
              "## What is called moving\n",
              "The share of the points of each ground-truth group that the default model calls moving (Python, the "
              "scans of the table above). Ideally 0 for the parked and standing groups and 1 for the moving ones.\n",
@@ -321,7 +344,8 @@ def write_report(model, data_root, out_md, work, figures, offline=None, ablation
         parts += ["## Ablation (the shape of the paper's Table IV)\n",
                   f"Every variant trained with the same budget (steps; see the training notes), evaluated by "
                   f"{engine} on {_which(ablation_scans, warmup)} of every test sequence; "
-                  "\"val IoU\" is the validation moving IoU at the end of its training.\n",
+                  "\"val IoU\" is the validation moving IoU at the end of its training. The variants are not calibrated: "
+                  "every row uses the paper's argmax rule.\n",
                   ablation_table(Path(ablation_runs), test, work, warmup + ablation_scans - 1, offline, warmup), ""]
     if general:
         parts += ["## Generalisation to other sensors (trained on hdl64 only, no fine-tuning)\n",

@@ -8,7 +8,8 @@ import numpy as np
 import torch
 
 from .data.boxes import points_in_boxes
-from .model import InsMOS, moving_label, moving_probability
+from .decision import Decision, head_probability
+from .model import InsMOS
 from .refinement import Refiner
 from .scan_window import ScanWindow, sample_tensors, stack_window, collate
 
@@ -16,11 +17,12 @@ from .scan_window import ScanWindow, sample_tensors, stack_window, collate
 @dataclass
 class Result:
     moving: np.ndarray  # (N,) bool, final label of every input point
-    probability: np.ndarray  # (N,) float32 network moving probability (0 for unused points)
+    probability: np.ndarray  # (N,) float32 network moving probability of the decision (0 for unused points)
     instance: np.ndarray  # (N,) int32: 1 + index of the box holding the point, 0 for none
     boxes: dict  # boxes (K, 7), labels, scores, moving
     network_moving: np.ndarray  # (N,) bool before refinement
     valid: np.ndarray  # (N,) bool, points that entered the network
+    head_probability: np.ndarray  # (N, 2) float32 moving probability of the final and MotionNet heads
     timings: dict = field(default_factory=dict)  # milliseconds per stage
 
 
@@ -33,6 +35,7 @@ class Segmenter:
         win = self.cfg["window"]
         self.window = ScanWindow(win["n_scans"], win["delta_t"], win["max_range"])
         self.refiner = Refiner(dict(self.cfg["refinement"], **(refine_cfg or {})))
+        self.decision = Decision.from_cfg(self.cfg.get("decision"))
 
     def reset(self) -> None:
         self.window = ScanWindow(self.window.n_scans, self.window.delta_t, self.window.max_range)
@@ -52,9 +55,10 @@ class Segmenter:
         t1 = time.perf_counter()
         out = self.model(batch)
         t2 = time.perf_counter()
-        logits = out["logits"]
-        net_moving_valid = moving_label(logits).cpu().numpy()
-        prob_valid = moving_probability(logits).cpu().numpy()
+        logits, motion_logits = out["logits"], out["motion_logits"]
+        net_moving_valid = self.decision.label(logits, motion_logits).cpu().numpy()
+        prob_valid = self.decision.probability(logits, motion_logits).cpu().numpy()
+        heads_valid = torch.stack([head_probability(logits), head_probability(motion_logits)], dim=1).cpu().numpy()
         det = out["detections"][0]
         xyz = win_points[:n_current, :3]
         if self.refine:
@@ -71,6 +75,7 @@ class Segmenter:
             boxes=dict(boxes=det["boxes"], labels=det["labels"], scores=det["scores"], moving=box_moving),
             network_moving=_scatter(valid, net_moving_valid, n, False),
             valid=valid,
+            head_probability=_scatter(valid, heads_valid.astype(np.float32), n, 0.0),
             timings=dict(window=1e3 * (t1 - t0), network=1e3 * (t2 - t1), refinement=1e3 * (t3 - t2),
                          total=1e3 * (t3 - t0)),
         )
@@ -78,6 +83,6 @@ class Segmenter:
 
 
 def _scatter(mask: np.ndarray, values: np.ndarray, n: int, fill) -> np.ndarray:
-    out = np.full(n, fill, dtype=values.dtype)
+    out = np.full((n,) + values.shape[1:], fill, dtype=values.dtype)
     out[mask] = values
     return out

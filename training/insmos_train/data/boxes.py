@@ -117,13 +117,27 @@ def points_in_boxes(xyz: np.ndarray, boxes: np.ndarray, z_lift: float = 0.0) -> 
     xyz = np.asarray(xyz, np.float64)
     owner = np.full(len(xyz), -1, np.int64)
     for k, box in enumerate(np.asarray(boxes, np.float64).reshape(-1, 7)):
-        radius = 0.5 * math.hypot(box[3], box[4])
-        near = np.flatnonzero(
-            (np.abs(xyz[:, 0] - box[0]) <= radius) & (np.abs(xyz[:, 1] - box[1]) <= radius) & (owner < 0)
-        )
+        near = near_box(xyz, box, owner < 0)
         if near.size:
             owner[near[inside_box(xyz[near], box, z_lift)]] = k
     return owner
+
+
+def near_box(xyz: np.ndarray, box: np.ndarray, among: np.ndarray | bool = True) -> np.ndarray:
+    """Indices of the points (of ``among``) within the square around the box's bounding circle:
+    the only ones ``inside_box`` needs to test."""
+    radius = 0.5 * math.hypot(box[3], box[4])
+    return np.flatnonzero((np.abs(xyz[:, 0] - box[0]) <= radius) & (np.abs(xyz[:, 1] - box[1]) <= radius) & among)
+
+
+def points_in_each_box(xyz: np.ndarray, boxes: np.ndarray, z_lift: float = 0.0) -> list[np.ndarray]:
+    """Indices of the points inside each box; a point may belong to several boxes."""
+    xyz = np.asarray(xyz, np.float64)
+    sets = []
+    for box in np.asarray(boxes, np.float64).reshape(-1, 7):
+        near = near_box(xyz, box)
+        sets.append(near[inside_box(xyz[near], box, z_lift)])
+    return sets
 
 
 def box_corners_bev(box: np.ndarray) -> np.ndarray:

@@ -1,0 +1,154 @@
+"""``train.py calibrate``: choose an exported model's decision rule and refinement ``beta0`` on
+validation sequences, and write them into its ``NAME.json`` (docs/TRAINING.md, "Calibration").
+
+The model runs once over every validation scan (network only); each candidate is then scored
+from the stored probabilities, so the whole grid costs one pass of the network:
+
+* decision: the paper's ``argmax``, and ``threshold`` rules for every moving threshold of
+  ``THRESHOLDS`` with the final head alone or averaged with MotionNet's (``HEAD_WEIGHTS``);
+* refinement, with the chosen decision: ``beta0`` (the moving probability a car's points need in
+  a highly dynamic scene) from the model's own value and ``BETA0S``.
+
+Scores are the moving IoU over the counted scans (labelled, from ``--warmup`` on), as
+``evaluate`` and ``report`` count them. Weights are never touched: only ``config.decision``,
+``config.refinement.beta0`` and a ``calibration`` record change.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from .data.kitti import Sequence
+from .decision import Decision
+from .export import load_exported
+from .metrics import MovingIoU
+from .refinement import Refiner
+from .segmenter import Segmenter
+
+THRESHOLDS = tuple(round(0.5 + 0.05 * i, 2) for i in range(10))  # 0.5 ... 0.95
+HEAD_WEIGHTS = (0.0, 0.5)
+BETA0S = (0.5, 0.9)
+
+
+@dataclass
+class ScanRecord:
+    """What scoring a candidate needs of one scan (network outputs for the points it used)."""
+
+    xyz: np.ndarray  # (M, 3) used points
+    heads: torch.Tensor  # (M, 2) moving probability of the final and MotionNet heads
+    argmax: np.ndarray  # (M,) the paper's argmax labels
+    truth: np.ndarray  # (M,) MOS classes of the used points
+    missed_moving: int  # moving points the window did not use (always static: false negatives)
+    boxes: dict
+    pose: np.ndarray
+    counted: bool
+
+
+def collect(model, sequences, warmup: int, scans: int | None, progress: bool = True) -> list[list[ScanRecord]]:
+    """One network pass over scans 0 .. warmup + scans - 1 of every sequence."""
+    records = []
+    for seq_dir in sequences:
+        seq = Sequence(seq_dir)
+        segmenter = Segmenter(model, refine=False)
+        segmenter.decision = Decision()  # network_moving = the argmax labels
+        last = len(seq) if scans is None else min(len(seq), warmup + scans)
+        rows = []
+        for i in tqdm(range(last), desc=f"calibrate {seq.name}", disable=not progress, unit="scan"):
+            points = seq.scan(i)
+            r = segmenter.process(points, seq.pose(i), seq.time(i))
+            labelled = seq.has_labels(i)
+            truth = seq.mos_labels(i) if labelled else np.zeros(len(points), np.int64)
+            v = r.valid
+            rows.append(ScanRecord(
+                xyz=points[v, :3], heads=torch.from_numpy(r.head_probability[v]), argmax=r.network_moving[v],
+                truth=truth[v], missed_moving=int((truth[~v] == 2).sum()), boxes=r.boxes, pose=seq.pose(i),
+                counted=labelled and i >= warmup))
+        records.append(rows)
+    return records
+
+
+def decide(decision: Decision, r: ScanRecord) -> tuple[np.ndarray, np.ndarray]:
+    """Labels and probabilities of a decision from the stored head probabilities (the same
+    float32 arithmetic as Decision.probability from logits)."""
+    if decision.rule == "argmax":
+        return r.argmax, r.heads[:, 0].numpy()
+    p = r.heads[:, 0]
+    if decision.motion_head_weight != 0.0:
+        w = torch.tensor(decision.motion_head_weight, dtype=torch.float32)
+        p = (1 - w) * r.heads[:, 0] + w * r.heads[:, 1]
+    return (p > decision.moving_threshold).numpy(), p.numpy()
+
+
+def score(records: list[list[ScanRecord]], decision: Decision, refinement: dict | None) -> MovingIoU:
+    """Moving IoU of a candidate over the counted scans; ``refinement`` None = network only."""
+    iou = MovingIoU()
+    for rows in records:
+        refiner = Refiner(refinement) if refinement is not None else None
+        for r in rows:
+            moving, prob = decide(decision, r)
+            if refiner is not None:
+                moving, _ = refiner(r.xyz, moving, prob, r.boxes["boxes"], r.boxes["labels"], r.pose)
+            if r.counted:
+                iou.add(moving, r.truth)
+                iou.fn += r.missed_moving
+    return iou
+
+
+def decision_candidates() -> list[Decision]:
+    return [Decision()] + [Decision("threshold", t, w) for w in HEAD_WEIGHTS for t in THRESHOLDS]
+
+
+def describe(d: Decision) -> str:
+    if d.rule == "argmax":
+        return "argmax (paper)"
+    heads = "final head" if d.motion_head_weight == 0 else f"final + MotionNet heads (weight {d.motion_head_weight:g})"
+    return f"p > {d.moving_threshold:.2f}, {heads}"
+
+
+def calibrate(model_json, val_sequences, warmup: int = 9, scans: int | None = 40, write: bool = False,
+              progress: bool = True) -> dict:
+    """Scores every candidate, returns the table and the choice; ``write`` stores the choice."""
+    model_json = Path(model_json)
+    model = load_exported(model_json)
+    records = collect(model, val_sequences, warmup, scans, progress)
+    if not any(r.counted for rows in records for r in rows):
+        raise ValueError("calibrate: no labelled scan from --warmup on in the validation sequences")
+    table = [dict(decision=d, iou=score(records, d, None).iou) for d in decision_candidates()]
+    best = max(table, key=lambda row: row["iou"])  # first of equals: argmax, then lower thresholds
+    refinement = dict(model.cfg["refinement"])
+    beta0s = [refinement["beta0"]] + [b for b in BETA0S if b != refinement["beta0"]]
+    refined = [dict(beta0=b, iou=score(records, best["decision"], dict(refinement, beta0=b)).iou) for b in beta0s]
+    best_refined = max(refined, key=lambda row: row["iou"])
+    result = dict(
+        validation=[str(s) for s in val_sequences], warmup=warmup, scans=scans,
+        scans_counted=sum(r.counted for rows in records for r in rows),
+        decisions=[dict(describe=describe(row["decision"]), **row["decision"].to_cfg(), iou=row["iou"]) for row in table],
+        chosen=best["decision"].to_cfg(), network_iou=best["iou"], argmax_iou=table[0]["iou"],
+        beta0=[dict(row) for row in refined], chosen_beta0=best_refined["beta0"], refined_iou=best_refined["iou"])
+    if write:
+        write_choice(model_json, result)
+    return result
+
+
+def write_choice(model_json: Path, result: dict) -> None:
+    header = json.loads(model_json.read_text())
+    header["config"]["decision"] = result["chosen"]
+    header["config"]["refinement"]["beta0"] = result["chosen_beta0"]
+    header["calibration"] = {k: v for k, v in result.items() if k != "decisions"}
+    model_json.write_text(json.dumps(header, indent=1) + "\n")
+
+
+def format_result(result: dict) -> str:
+    lines = [f"validation: {', '.join(result['validation'])}; {result['scans_counted']} counted scans "
+             f"(from scan {result['warmup']} on)", "", "| decision | moving IoU, network |", "|---|---|"]
+    lines += [f"| {row['describe']} | {row['iou']:.3f} |" for row in result["decisions"]]
+    lines += ["", f"chosen: {describe(Decision(**result['chosen']))} (IoU {result['network_iou']:.3f}; "
+              f"argmax {result['argmax_iou']:.3f})", "", "| refinement beta0 | moving IoU, + refinement |", "|---|---|"]
+    lines += [f"| {row['beta0']:g} | {row['iou']:.3f} |" for row in result["beta0"]]
+    lines += ["", f"chosen beta0: {result['chosen_beta0']:g} (IoU {result['refined_iou']:.3f})"]
+    return "\n".join(lines)

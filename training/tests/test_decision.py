@@ -1,0 +1,80 @@
+"""The decision rule (docs/TRAINING.md, "Calibration") and `train.py calibrate`, which picks it."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from insmos_train.calibrate import THRESHOLDS, HEAD_WEIGHTS, calibrate, format_result
+from insmos_train.decision import Decision
+from insmos_train.evaluate import evaluate
+from insmos_train.export import export_model, load_exported
+from insmos_train.model import InsMOS
+from insmos_train.predict import predict_sequence
+from insmos_train.segmenter import Segmenter
+from insmos_train.data.kitti import Sequence
+
+
+def logits(*rows):
+    return torch.tensor(rows, dtype=torch.float32)
+
+
+def test_argmax_is_the_papers_rule_and_the_default():
+    d = Decision.from_cfg(None)
+    assert d.rule == "argmax"
+    lab = d.label(logits([0, 0, 0], [0, 1, 1], [0, 0, 1], [0, 0, 0.3]), None)
+    assert lab.tolist() == [False, False, True, True]  # ties: first class; (.3,.3,.4)-like rows move
+    assert d.probability(logits([0, 0, 0.3]), None).item() < 0.5
+
+
+def test_threshold_and_two_head_mean():
+    final, motion = logits([0, 0, 3], [0, 0, 3], [0, 0, 1]), logits([0, 0, 3], [0, 3, 0], [0, 0, 1])
+    p_hi = torch.softmax(final[0], 0)[2].item()
+    p_lo = torch.softmax(motion[1], 0)[2].item()
+    d = Decision("threshold", 0.6, 0.5)
+    p = d.probability(final, motion)
+    assert p[0].item() == pytest.approx(p_hi, abs=1e-7)
+    assert p[1].item() == pytest.approx((p_hi + p_lo) / 2, abs=1e-7)
+    assert d.label(final, motion).tolist() == [True, False, False]  # 0.909, 0.477, 0.576
+    assert Decision("threshold", 0.5, 0.0).label(final, motion).tolist() == [True, True, True]
+
+
+@pytest.mark.parametrize("cfg,message", [
+    (dict(rule="vote"), "rule must be one of"),
+    (dict(rule="threshold", moving_threshold=1.0), "moving_threshold must be in"),
+    (dict(rule="threshold", motion_head_weight=1.5), "motion_head_weight must be in"),
+    (dict(rule="argmax", motion_head_weight=0.5), "needs rule 'threshold'"),
+])
+def test_bad_decisions_are_refused(cfg, message):
+    with pytest.raises(ValueError, match=message):
+        Decision.from_cfg(cfg)
+
+
+def test_the_segmenter_uses_the_models_decision(sim_vlp16, tiny_cfg):
+    torch.manual_seed(1)
+    model = InsMOS(dict(tiny_cfg, decision=dict(rule="threshold", moving_threshold=0.0, motion_head_weight=0.5)))
+    seq = Sequence(sim_vlp16)
+    r = Segmenter(model.eval(), refine=False).process(seq.scan(0), seq.pose(0), seq.time(0))
+    assert r.network_moving[r.valid].all()  # every probability > 0
+    mean = 0.5 * r.head_probability[r.valid, 0] + 0.5 * r.head_probability[r.valid, 1]
+    np.testing.assert_allclose(r.probability[r.valid], mean, atol=1e-7)
+
+
+def test_calibrate_picks_the_best_candidate_and_predict_reproduces_its_scores(tmp_path, sim_vlp16, tiny_cfg):
+    torch.manual_seed(4)
+    model_json, _ = export_model(InsMOS(tiny_cfg).eval(), tmp_path / "m.json")
+    result = calibrate(model_json, [sim_vlp16], warmup=2, scans=3, write=True, progress=False)
+    assert result["scans_counted"] == 3
+    assert len(result["decisions"]) == 1 + len(THRESHOLDS) * len(HEAD_WEIGHTS)
+    assert result["network_iou"] == max(row["iou"] for row in result["decisions"])
+    assert result["refined_iou"] == max(row["iou"] for row in result["beta0"])
+    assert "chosen" in format_result(result)
+    header = json.loads(model_json.read_text())
+    assert header["config"]["decision"] == result["chosen"]
+    assert header["config"]["refinement"]["beta0"] == result["chosen_beta0"]
+    assert header["calibration"]["network_iou"] == result["network_iou"]
+    load_exported(model_json)  # still a valid model; the weights are untouched
+    # The written model, run by predict and scored by evaluate over the same scans, gives the same IoUs.
+    predict_sequence(model_json, sim_vlp16, tmp_path / "p", last=4, progress=False, network_dir=tmp_path / "net")
+    assert evaluate(tmp_path / "net", sim_vlp16, first=2)["moving_iou"] == pytest.approx(result["network_iou"], abs=1e-12)
+    assert evaluate(tmp_path / "p", sim_vlp16, first=2)["moving_iou"] == pytest.approx(result["refined_iou"], abs=1e-12)
