@@ -73,15 +73,11 @@ def collect(model, sequences, warmup: int, scans: int | None, progress: bool = T
 
 
 def decide(decision: Decision, r: ScanRecord) -> tuple[np.ndarray, np.ndarray]:
-    """Labels and probabilities of a decision from the stored head probabilities (the same
-    float32 arithmetic as Decision.probability from logits)."""
-    if decision.rule == "argmax":
-        return r.argmax, r.heads[:, 0].numpy()
-    p = r.heads[:, 0]
-    if decision.motion_head_weight != 0.0:
-        w = torch.tensor(decision.motion_head_weight, dtype=torch.float32)
-        p = (1 - w) * r.heads[:, 0] + w * r.heads[:, 1]
-    return (p > decision.moving_threshold).numpy(), p.numpy()
+    """Labels and probabilities of a decision from the stored head probabilities (what the
+    segmenter computes from the logits)."""
+    p = decision.mix(r.heads[:, 0], r.heads[:, 1])
+    moving = r.argmax if decision.rule == "argmax" else (p > decision.moving_threshold).numpy()
+    return moving, p.numpy()
 
 
 def score(records: list[list[ScanRecord]], decision: Decision, refinement: dict | None) -> MovingIoU:

@@ -46,17 +46,26 @@ class Decision:
 
     def probability(self, logits: torch.Tensor, motion_logits: torch.Tensor) -> torch.Tensor:
         """(P,) float32 moving probability: the final head's, or the two heads' weighted mean."""
-        p = head_probability(logits)
         if self.motion_head_weight == 0.0:
-            return p
+            return head_probability(logits)
+        return self.mix(head_probability(logits), head_probability(motion_logits))
+
+    def mix(self, p_final: torch.Tensor, p_motion: torch.Tensor) -> torch.Tensor:
+        """The decision's probability from the two heads' moving probabilities (float32)."""
+        if self.motion_head_weight == 0.0:
+            return p_final
         w = torch.tensor(self.motion_head_weight, dtype=torch.float32)
-        return (1 - w) * p + w * head_probability(motion_logits)
+        return (1 - w) * p_final + w * p_motion
 
     def label(self, logits: torch.Tensor, motion_logits: torch.Tensor) -> torch.Tensor:
         """(P,) bool moving labels."""
+        return self.label_of(logits, self.probability(logits, motion_logits))
+
+    def label_of(self, logits: torch.Tensor, probability: torch.Tensor) -> torch.Tensor:
+        """(P,) bool moving labels given the decision's probability (argmax reads the logits)."""
         if self.rule == "argmax":
             return argmax_moving(logits)
-        return self.probability(logits, motion_logits) > self.moving_threshold
+        return probability > self.moving_threshold
 
 
 def head_probability(logits: torch.Tensor) -> torch.Tensor:

@@ -56,9 +56,11 @@ class Segmenter:
         out = self.model(batch)
         t2 = time.perf_counter()
         logits, motion_logits = out["logits"], out["motion_logits"]
-        net_moving_valid = self.decision.label(logits, motion_logits).cpu().numpy()
-        prob_valid = self.decision.probability(logits, motion_logits).cpu().numpy()
-        heads_valid = torch.stack([head_probability(logits), head_probability(motion_logits)], dim=1).cpu().numpy()
+        p_final, p_motion = head_probability(logits), head_probability(motion_logits)
+        prob = self.decision.mix(p_final, p_motion)
+        net_moving_valid = self.decision.label_of(logits, prob).cpu().numpy()
+        prob_valid = prob.cpu().numpy()
+        heads_valid = torch.stack([p_final, p_motion], dim=1).cpu().numpy()
         det = out["detections"][0]
         xyz = win_points[:n_current, :3]
         if self.refine:
