@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .data.boxes import CLASS_NAMES, read_boxes
+from .data.boxes import CLASS_NAMES, points_in_boxes, read_boxes
 from .data.kitti import Sequence, mos_class, read_label
 from .decision import Decision
 from .evaluate import counted_scans, evaluate, label_folder
@@ -132,6 +132,23 @@ POINT_GROUPS = [
 ]
 
 
+def _labelled_predictions(model, sequences, work, last=None, first=0):
+    """Yields (sequence, scan index, network moving mask, refined moving mask) for every counted
+    scan of the cached Python predictions."""
+    for seq_dir in sequences:
+        seq = Sequence(seq_dir)
+        refined, network = predictions(model, seq_dir, work, last=last), predictions(model, seq_dir, work, refine=False, last=last)
+        for frame, i in counted_scans(label_folder(refined), seq, first):
+            yield seq, i, *(mos_class(read_label(folder / "predictions" / f"{frame}.label")[0]) == 2
+                            for folder in (network, refined))
+
+
+def _share_rows(names, counts) -> list[str]:
+    """Table rows: name, points, and the share of them called moving by the network / refined."""
+    return [f"| {name} | {n} | {_fmt(net / n if n else float('nan'), 2)} | {_fmt(ref / n if n else float('nan'), 2)} |"
+            for name, (n, net, ref) in zip(names, counts)]
+
+
 def moving_share_table(model, sequences, work, last=None, first=0) -> str:
     """Share of the points of each ground-truth group that the model calls moving, before and
     after refinement: where the false positives (and the misses) are."""
@@ -140,18 +157,85 @@ def moving_share_table(model, sequences, work, last=None, first=0) -> str:
     lookup = np.full(1 << 16, len(groups) - 1, np.int64)
     for g, (_, ids) in enumerate(POINT_GROUPS):
         lookup[list(ids)] = g
-    for seq_dir in sequences:
-        seq = Sequence(seq_dir)
-        refined, network = predictions(model, seq_dir, work, last=last), predictions(model, seq_dir, work, refine=False, last=last)
-        for frame, i in counted_scans(label_folder(refined), seq, first):
-            group = lookup[seq.labels(i)[0]]  # predictions cover every point of the scan
-            for column, folder in ((1, network), (2, refined)):
-                moving = mos_class(read_label(folder / "predictions" / f"{frame}.label")[0]) == 2
-                counts[:, column] += np.bincount(group[moving], minlength=len(groups))
-            counts[:, 0] += np.bincount(group, minlength=len(groups))
+    for seq, i, network, refined in _labelled_predictions(model, sequences, work, last, first):
+        group = lookup[seq.labels(i)[0]]  # predictions cover every point of the scan
+        for column, moving in ((1, network), (2, refined)):
+            counts[:, column] += np.bincount(group[moving], minlength=len(groups))
+        counts[:, 0] += np.bincount(group, minlength=len(groups))
     lines = ["| ground truth | points | called moving, network | called moving, + refinement |", "|---|---|---|---|"]
-    for (name, _), (n, net, ref) in zip(groups, counts):
-        lines.append(f"| {name} | {n} | {_fmt(net / n if n else float('nan'), 2)} | {_fmt(ref / n if n else float('nan'), 2)} |")
+    return "\n".join(lines + _share_rows([name for name, _ in groups], counts))
+
+
+# Upper edges (m/s) of the speed bands of the "moving points by speed" table.
+SPEED_BANDS = (0.5, 1.0, 2.0, 4.0, 8.0, float("inf"))
+
+
+def moving_box_speeds(seq: Sequence, i: int) -> tuple[np.ndarray, np.ndarray]:
+    """The moving ground-truth boxes of scan i (sensor frame) and each one's speed (m/s): how far
+    its centre moved in the world since scan i-1, to the nearest box of the same class there
+    (within 3 m); NaN for a box without one."""
+    now = seq.boxes(i)
+    moving = now["moving"]
+    speeds = np.full(int(moving.sum()), np.nan)
+    if i == 0 or not speeds.size:
+        return now["boxes"][moving], speeds
+    before = seq.boxes(i - 1)
+    dt = seq.time(i) - seq.time(i - 1)
+
+    def world(boxes, pose):
+        return boxes[:, :3] @ pose[:3, :3].T + pose[:3, 3]
+
+    here, there = world(now["boxes"][moving], seq.pose(i)), world(before["boxes"], seq.pose(i - 1))
+    for k, (centre, label) in enumerate(zip(here, now["labels"][moving])):
+        same = np.flatnonzero(before["labels"] == label)
+        if same.size and dt > 0:
+            distance = np.linalg.norm(there[same] - centre, axis=1).min()
+            speeds[k] = distance / dt if distance <= 3.0 else np.nan
+    return now["boxes"][moving], speeds
+
+
+def speed_table(model, sequences, work, last=None, first=0) -> str:
+    """Share of the moving points that the model finds, by how fast their object moves (from the
+    ground-truth boxes of consecutive scans): slow objects are where the misses are."""
+    names = [f"{lo:g}–{hi:g} m/s" if np.isfinite(hi) else f"over {lo:g} m/s"
+             for lo, hi in zip((0.0,) + SPEED_BANDS[:-1], SPEED_BANDS)] + ["no box or no speed"]
+    counts = np.zeros((len(names), 3), np.int64)
+    for seq, i, network, refined in _labelled_predictions(model, sequences, work, last, first):
+        truth = seq.mos_labels(i) == 2
+        boxes, speeds = moving_box_speeds(seq, i)
+        owner = points_in_boxes(seq.scan(i)[truth, :3], boxes, 0.03)
+        band = np.full(len(owner), len(names) - 1)
+        inside = owner >= 0
+        band[inside] = np.searchsorted(SPEED_BANDS, speeds[owner[inside]], side="right")  # NaN: the last row
+        counts[:, 0] += np.bincount(band, minlength=len(names))
+        for column, moving in ((1, network), (2, refined)):
+            counts[:, column] += np.bincount(band[moving[truth]], minlength=len(names))
+    lines = ["| object speed | moving points | found, network | found, + refinement |", "|---|---|---|---|"]
+    return "\n".join(lines + _share_rows(names, counts))
+
+
+# Upper edges (m) of the distance bands of the "by distance" table.
+DISTANCE_BANDS = (10.0, 20.0, 40.0, float("inf"))
+
+
+def distance_table(model, sequences, work, last=None, first=0) -> str:
+    """By distance from the sensor: the share of parked-car points called moving (the false
+    positives) and of moving points found (the recall), network / + refinement."""
+    names = [f"{lo:g}–{hi:g} m" if np.isfinite(hi) else f"over {lo:g} m"
+             for lo, hi in zip((0.0,) + DISTANCE_BANDS[:-1], DISTANCE_BANDS)]
+    parked_ids = np.array(POINT_GROUPS[0][1])
+    counts = np.zeros((2, len(names), 3), np.int64)  # (parked car, moving) x band x (points, network, refined)
+    for seq, i, network, refined in _labelled_predictions(model, sequences, work, last, first):
+        band = np.searchsorted(DISTANCE_BANDS, np.linalg.norm(seq.scan(i)[:, :2], axis=1), side="right")
+        for row, members in enumerate((np.isin(seq.labels(i)[0], parked_ids), seq.mos_labels(i) == 2)):
+            for column, chosen in enumerate((members, members & network, members & refined)):
+                counts[row, :, column] += np.bincount(band[chosen], minlength=len(names))
+    lines = ["| distance | parked-car points | called moving, network / + refinement | moving points "
+             "| found, network / + refinement |", "|---|---|---|---|---|"]
+    for k, name in enumerate(names):
+        cells = [f"{n} | {_fmt(net / n if n else float('nan'), 2)} / {_fmt(ref / n if n else float('nan'), 2)}"
+                 for n, net, ref in counts[:, k]]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -339,6 +423,11 @@ def write_report(model, data_root, out_md, work, figures, offline=None, ablation
              "The share of the points of each ground-truth group that the default model calls moving (Python, the "
              "scans of the table above). Ideally 0 for the parked and standing groups and 1 for the moving ones.\n",
              moving_share_table(model, test, work, last, warmup), "",
+             "Of the moving points, the share found, by the speed of their object (the distance its ground-truth "
+             "box moved since the previous scan). A point that is in no moving box counts in the last row.\n",
+             speed_table(model, test, work, last, warmup), "",
+             "By distance from the sensor (the horizontal distance of the point):\n",
+             distance_table(model, test, work, last, warmup), "",
              "## Box detection (BEV AP on the test sequences)\n", ap_table(merged["python"]), ""]
     if ablation_runs:
         parts += ["## Ablation (the shape of the paper's Table IV)\n",

@@ -11,7 +11,8 @@ from insmos_train.export import export_model
 from insmos_train.fit import fit
 from insmos_train.model import InsMOS
 from insmos_train.predict import predict_sequence
-from insmos_train.report import write_report
+from insmos_train.data.boxes import CAR, PEDESTRIAN, write_boxes
+from insmos_train.report import moving_box_speeds, write_report
 
 
 def test_network_labels_of_the_refined_pass_equal_a_no_refine_run(tmp_path, sim_vlp16, tiny_cfg):
@@ -50,9 +51,41 @@ def test_report_writes_every_section(tmp_path, sim_vlp16, tiny_cfg):
     counted = sum(len(seq.labels(i)[0]) for i in range(2, 6))
     rows = re.findall(r"^\| (?:parked|moving|standing|walking|everything)[^|]*\| (\d+) \| ([\d.–]+) \| ([\d.–]+) \|", text, re.M)
     assert len(rows) == 7 and sum(int(n) for n, _, _ in rows) == counted
+    # the speed table counts every moving point of those scans once, the distance table every one too
+    moving = sum(int((seq.mos_labels(i) == 2).sum()) for i in range(2, 6))
+    speed_rows = re.findall(r"^\| (?:[\d.]+–[\d.]+ m/s|over \d+ m/s|no box or no speed) \| (\d+) \|", text, re.M)
+    assert len(speed_rows) == 7 and sum(int(n) for n in speed_rows) == moving
+    distance_rows = re.findall(r"^\| (?:[\d.]+–[\d.]+ m|over \d+ m) \| \d+ \| [^|]+ \| (\d+) \|", text, re.M)
+    assert len(distance_rows) == 4 and sum(int(n) for n in distance_rows) == moving
     assert "| + detection and fusion, no instances | 1 |" in text  # trained: 1 step, evaluated
     assert "| MotionNet only | not trained |" in text
     assert re.search(r"^\| 0 \| 1 \| \d+\.\d{3} \|", text, re.M)  # the training run's epoch 0
     pictures = list((tmp_path / "figures").glob("*.png"))
     assert pictures and all(p.stat().st_size > 1000 for p in pictures)
     assert f"figures/{pictures[0].name}" in text
+
+
+def test_moving_box_speeds_are_world_displacements_over_time(tmp_path, sim_vlp16):
+    """A moving car 1.5 m further in the world after one scan moves at 1.5 m / dt, whatever the
+    ego did; a moving pedestrian with no pedestrian in the previous scan has no speed."""
+    import shutil
+
+    seq_dir = tmp_path / "seq"
+    shutil.copytree(sim_vlp16, seq_dir)
+    seq = Sequence(seq_dir)
+
+    def in_sensor(i, world_xyz):
+        pose = seq.pose(i)
+        return (np.asarray(world_xyz) - pose[:3, 3]) @ pose[:3, :3]
+
+    car0, car1 = np.array([20.0, 3.0, 0.5]), np.array([21.2, 3.9, 0.5])  # 1.5 m apart
+    size = [4.0, 1.8, 1.5, 0.0]
+    write_boxes(seq_dir / "boxes" / f"{seq.frames[0]}.txt", [[*in_sensor(0, car0), *size]], [CAR], moving=[True])
+    write_boxes(seq_dir / "boxes" / f"{seq.frames[1]}.txt",
+                [[*in_sensor(1, car1), *size], [*in_sensor(1, car1 + [0, 6, 0]), 0.6, 0.6, 1.7, 0.0],
+                 [*in_sensor(1, car0 + [0, -6, 0]), *size]], [CAR, PEDESTRIAN, CAR], moving=[True, True, False])
+    boxes, speeds = moving_box_speeds(Sequence(seq_dir), 1)
+    assert len(boxes) == 2  # the parked car is left out
+    dt = seq.time(1) - seq.time(0)
+    assert abs(speeds[0] - 1.5 / dt) < 1e-3 * speeds[0]
+    assert np.isnan(speeds[1])
