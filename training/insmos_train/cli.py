@@ -221,7 +221,8 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--warmup", type=int, default=0,
                     help="predict but do not count the first W scans of every simulated sequence (W = N - 1 = 9: "
                          "every counted scan has a full window); --scans counts from there")
-    rp.add_argument("--training-run", default=None, help="the model's fit run folder (config.json, log.csv)")
+    rp.add_argument("--training-run", nargs="+", default=None,
+                    help="the model's fit run folder(s) (config.json, log.csv): one, or its stages in order")
     rp.add_argument("--notes", default=None, help="markdown file inserted after the title (training details)")
     rp.set_defaults(run=_report)
 

@@ -343,27 +343,32 @@ def pictures(model, sequences, work, figures: Path, scans=(60,), last=None) -> l
     return made
 
 
-def training_section(run_dir: Path) -> str:
-    """The default model's training run, epoch by epoch, from its log.csv (docs/TRAINING.md has
-    the commands)."""
+def training_section(run_dirs) -> str:
+    """The default model's training, epoch by epoch, from the log.csv of each run folder: one
+    run, or stages run one after the other (a fine-tune started from the previous stage with
+    ``fit --init``); docs/TRAINING.md has the commands."""
     import csv
 
-    run_dir = Path(run_dir)
-    cfg = json.loads((run_dir / "config.json").read_text())
-    rows = list(csv.DictReader((run_dir / "log.csv").open()))
-    tcfg = cfg["train"]
-    lines = [f"Config `{cfg.get('name')}`, seed {tcfg['seed']}, batch {tcfg['batch_size']}, epochs of "
-             f"{tcfg['epoch_windows']} random windows, Adam {tcfg['lr']} × {tcfg['lr_decay']} an epoch "
-             f"(run folder `{run_dir.name}`; commands in docs/TRAINING.md).\n",
-             "| epoch | steps | training scans/s | training loss | val moving IoU | val MotionNet IoU |",
-             "|---|---|---|---|---|---|"]
-    for r in rows:
-        lines.append(f"| {r['epoch']} | {r['steps']} | {float(r['train_scans_per_s']):.3f} | "
-                     f"{float(r['train_loss']):.3f} | {_fmt(float(r.get('val_moving_iou') or 'nan'))} | "
-                     f"{_fmt(float(r.get('val_motion_iou') or 'nan'))} |")
-    hours = sum(int(r["steps"]) * int(tcfg["batch_size"]) / max(float(r["train_scans_per_s"]), 1e-9)
-                for r in rows) / 3600
-    lines.append(f"\nTraining time: {hours:.1f} h of training steps (validation not included).")
+    run_dirs = [Path(run_dirs)] if isinstance(run_dirs, (str, Path)) else [Path(d) for d in run_dirs]
+    lines, hours = [], 0.0
+    for stage, run_dir in enumerate(run_dirs, 1):
+        cfg = json.loads((run_dir / "config.json").read_text())
+        rows = list(csv.DictReader((run_dir / "log.csv").open()))
+        tcfg = cfg["train"]
+        title = f"Stage {stage}: config" if len(run_dirs) > 1 else "Config"
+        lines += [f"{title} `{cfg.get('name')}`, seed {tcfg['seed']}, batch {tcfg['batch_size']}, epochs of "
+                  f"{tcfg['epoch_windows']} random windows, Adam {tcfg['lr']} × {tcfg['lr_decay']} an epoch "
+                  f"(run folder `{run_dir.name}`; commands in docs/TRAINING.md).\n",
+                  "| epoch | steps | training scans/s | training loss | val moving IoU | val MotionNet IoU |",
+                  "|---|---|---|---|---|---|"]
+        for r in rows:
+            lines.append(f"| {r['epoch']} | {r['steps']} | {float(r['train_scans_per_s']):.3f} | "
+                         f"{float(r['train_loss']):.3f} | {_fmt(float(r.get('val_moving_iou') or 'nan'))} | "
+                         f"{_fmt(float(r.get('val_motion_iou') or 'nan'))} |")
+        lines.append("")
+        hours += sum(int(r["steps"]) * int(tcfg["batch_size"]) / max(float(r["train_scans_per_s"]), 1e-9)
+                     for r in rows) / 3600
+    lines.append(f"Training time: {hours:.1f} h of training steps (validation not included).")
     return "\n".join(lines)
 
 
