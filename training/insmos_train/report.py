@@ -143,10 +143,13 @@ def _labelled_predictions(model, sequences, work, last=None, first=0):
                             for folder in (network, refined))
 
 
+def _share(part, n) -> str:
+    return _fmt(part / n if n else float("nan"), 2)
+
+
 def _share_rows(names, counts) -> list[str]:
     """Table rows: name, points, and the share of them called moving by the network / refined."""
-    return [f"| {name} | {n} | {_fmt(net / n if n else float('nan'), 2)} | {_fmt(ref / n if n else float('nan'), 2)} |"
-            for name, (n, net, ref) in zip(names, counts)]
+    return [f"| {name} | {n} | {_share(net, n)} | {_share(ref, n)} |" for name, (n, net, ref) in zip(names, counts)]
 
 
 def moving_share_table(model, sequences, work, last=None, first=0) -> str:
@@ -233,8 +236,7 @@ def distance_table(model, sequences, work, last=None, first=0) -> str:
     lines = ["| distance | parked-car points | called moving, network / + refinement | moving points "
              "| found, network / + refinement |", "|---|---|---|---|---|"]
     for k, name in enumerate(names):
-        cells = [f"{n} | {_fmt(net / n if n else float('nan'), 2)} / {_fmt(ref / n if n else float('nan'), 2)}"
-                 for n, net, ref in counts[:, k]]
+        cells = [f"{n} | {_share(net, n)} / {_share(ref, n)}" for n, net, ref in counts[:, k]]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
