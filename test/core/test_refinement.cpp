@@ -169,6 +169,22 @@ TEST(Refinement, Rule3NeedsMoreThanTheta1MatchesAndMatchingSizes) {
   EXPECT_EQ(refiner(s.xyz, still, zero, bigger, I).box_moving, (std::vector<uint8_t>{0}));
 }
 
+// test_rule3_reads_past_evidence_so_a_verdict_cannot_sustain_itself of test_refinement.py.
+TEST(Refinement, Rule3ReadsPastEvidenceSoAVerdictCannotSustainItself) {
+  Refiner refiner(CFG);
+  const Scene s = scene(1, {1.0});
+  const std::vector<uint8_t> still(s.moving.size(), 0);
+  const std::vector<double> zero(s.moving.size(), 0.0);
+  const Eigen::Matrix4d I = Eigen::Matrix4d::Identity();
+  for (int k = 0; k < 4; ++k) refiner(s.xyz, s.moving, s.prob, s.boxes, I);
+  std::vector<uint8_t> states;
+  for (int k = 0; k < 4; ++k) states.push_back(refiner(s.xyz, still, zero, s.boxes, I).box_moving.at(0));
+  EXPECT_EQ(states, (std::vector<uint8_t>{1, 1, 0, 0}));
+  std::vector<uint8_t> kept;
+  for (const PastInstances& past : refiner.history()) kept.push_back(past.moving.at(0));
+  EXPECT_EQ(kept, (std::vector<uint8_t>{0, 0, 0, 0, 1}));
+}
+
 TEST(Refinement, HistoryIsKeptByValueAndBounded) {
   Refiner refiner(CFG);
   Scene s = scene(1, {1.0});

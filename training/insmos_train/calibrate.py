@@ -1,17 +1,19 @@
-"""``train.py calibrate``: choose an exported model's decision rule and refinement ``beta0`` on
-validation sequences, and write them into its ``NAME.json`` (docs/TRAINING.md, "Calibration").
+"""``train.py calibrate``: choose an exported model's decision rule and refinement ``beta0`` and
+``theta1`` on validation sequences, and write them into its ``NAME.json`` (docs/TRAINING.md, "Calibration").
 
 The model runs once over every validation scan (network only); each candidate is then scored
 from the stored probabilities, so the whole grid costs one pass of the network:
 
 * decision: the paper's ``argmax``, and ``threshold`` rules for every moving threshold of
   ``THRESHOLDS`` with the final head alone or averaged with MotionNet's (``HEAD_WEIGHTS``);
-* refinement, with the chosen decision: ``beta0`` (the moving probability a car's points need in
-  a highly dynamic scene) from the model's own value and ``BETA0S``.
+* refinement, with the chosen decision, every pair of: ``beta0`` (the moving probability a car's
+  points need in a highly dynamic scene) from the model's own value and ``BETA0S``; ``theta1``
+  (past matches with moving boxes that make a box move) the model's own value or ``theta0``,
+  which switches rule 3 off (a box cannot match in more than theta0 past scans).
 
 Scores are the moving IoU over the counted scans (labelled, from ``--warmup`` on), as
 ``evaluate`` and ``report`` count them. Weights are never touched: only ``config.decision``,
-``config.refinement.beta0`` and a ``calibration`` record change.
+``config.refinement.beta0``, ``config.refinement.theta1`` and a ``calibration`` record change.
 """
 from __future__ import annotations
 
@@ -95,6 +97,13 @@ def score(records: list[list[ScanRecord]], decision: Decision, refinement: dict 
     return iou
 
 
+def refinement_candidates(refinement: dict) -> list[tuple[float, int]]:
+    """(beta0, theta1) pairs, the model's own values first."""
+    beta0s = [refinement["beta0"]] + [b for b in BETA0S if b != refinement["beta0"]]
+    theta1s = [int(refinement["theta1"])] + [t for t in [int(refinement["theta0"])] if t != int(refinement["theta1"])]
+    return [(b, t) for t in theta1s for b in beta0s]
+
+
 def decision_candidates() -> list[Decision]:
     return [Decision()] + [Decision("threshold", t, w) for w in HEAD_WEIGHTS for t in THRESHOLDS]
 
@@ -117,15 +126,16 @@ def calibrate(model_json, val_sequences, warmup: int = 9, scans: int | None = 40
     table = [dict(decision=d, iou=score(records, d, None).iou) for d in decision_candidates()]
     best = max(table, key=lambda row: row["iou"])  # first of equals: argmax, then lower thresholds
     refinement = dict(model.cfg["refinement"])
-    beta0s = [refinement["beta0"]] + [b for b in BETA0S if b != refinement["beta0"]]
-    refined = [dict(beta0=b, iou=score(records, best["decision"], dict(refinement, beta0=b)).iou) for b in beta0s]
-    best_refined = max(refined, key=lambda row: row["iou"])
+    refined = [dict(beta0=b, theta1=t, iou=score(records, best["decision"], dict(refinement, beta0=b, theta1=t)).iou)
+               for b, t in refinement_candidates(refinement)]
+    best_refined = max(refined, key=lambda row: row["iou"])  # first of equals: the model's own values
     result = dict(
         validation=[str(s) for s in val_sequences], warmup=warmup, scans=scans,
         scans_counted=sum(r.counted for rows in records for r in rows),
         decisions=[dict(describe=describe(row["decision"]), **row["decision"].to_cfg(), iou=row["iou"]) for row in table],
         chosen=best["decision"].to_cfg(), network_iou=best["iou"], argmax_iou=table[0]["iou"],
-        beta0=[dict(row) for row in refined], chosen_beta0=best_refined["beta0"], refined_iou=best_refined["iou"])
+        refinement=[dict(row) for row in refined], chosen_beta0=best_refined["beta0"],
+        chosen_theta1=best_refined["theta1"], refined_iou=best_refined["iou"])
     if write:
         write_choice(model_json, result)
     return result
@@ -135,6 +145,7 @@ def write_choice(model_json: Path, result: dict) -> None:
     header = json.loads(model_json.read_text())
     header["config"]["decision"] = result["chosen"]
     header["config"]["refinement"]["beta0"] = result["chosen_beta0"]
+    header["config"]["refinement"]["theta1"] = result["chosen_theta1"]
     header["calibration"] = {k: v for k, v in result.items() if k != "decisions"}
     model_json.write_text(json.dumps(header, indent=1) + "\n")
 
@@ -144,7 +155,9 @@ def format_result(result: dict) -> str:
              f"(from scan {result['warmup']} on)", "", "| decision | moving IoU, network |", "|---|---|"]
     lines += [f"| {row['describe']} | {row['iou']:.3f} |" for row in result["decisions"]]
     lines += ["", f"chosen: {describe(Decision(**result['chosen']))} (IoU {result['network_iou']:.3f}; "
-              f"argmax {result['argmax_iou']:.3f})", "", "| refinement beta0 | moving IoU, + refinement |", "|---|---|"]
-    lines += [f"| {row['beta0']:g} | {row['iou']:.3f} |" for row in result["beta0"]]
-    lines += ["", f"chosen beta0: {result['chosen_beta0']:g} (IoU {result['refined_iou']:.3f})"]
+              f"argmax {result['argmax_iou']:.3f})", "", "| refinement beta0 | theta1 | moving IoU, + refinement |",
+              "|---|---|---|"]
+    lines += [f"| {row['beta0']:g} | {row['theta1']} | {row['iou']:.3f} |" for row in result["refinement"]]
+    lines += ["", f"chosen beta0 {result['chosen_beta0']:g}, theta1 {result['chosen_theta1']} "
+              f"(IoU {result['refined_iou']:.3f})"]
     return "\n".join(lines)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from insmos_train.calibrate import THRESHOLDS, HEAD_WEIGHTS, calibrate, format_result
+from insmos_train.calibrate import BETA0S, THRESHOLDS, HEAD_WEIGHTS, calibrate, format_result
 from insmos_train.decision import Decision
 from insmos_train.evaluate import evaluate
 from insmos_train.export import export_model, load_exported
@@ -67,11 +67,14 @@ def test_calibrate_picks_the_best_candidate_and_predict_reproduces_its_scores(tm
     assert result["scans_counted"] == 3
     assert len(result["decisions"]) == 1 + len(THRESHOLDS) * len(HEAD_WEIGHTS)
     assert result["network_iou"] == max(row["iou"] for row in result["decisions"])
-    assert result["refined_iou"] == max(row["iou"] for row in result["beta0"])
+    assert result["refined_iou"] == max(row["iou"] for row in result["refinement"])
+    assert {(row["beta0"], row["theta1"]) for row in result["refinement"]} == {
+        (b, t) for b in (1e-5, *BETA0S) for t in (3, 5)}  # the model's own values and the grid
     assert "chosen" in format_result(result)
     header = json.loads(model_json.read_text())
     assert header["config"]["decision"] == result["chosen"]
     assert header["config"]["refinement"]["beta0"] == result["chosen_beta0"]
+    assert header["config"]["refinement"]["theta1"] == result["chosen_theta1"]
     assert header["calibration"]["network_iou"] == result["network_iou"]
     load_exported(model_json)  # still a valid model; the weights are untouched
     # The written model, run by predict and scored by evaluate over the same scans, gives the same IoUs.
