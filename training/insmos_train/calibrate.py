@@ -8,8 +8,8 @@ from the stored probabilities, so the whole grid costs one pass of the network:
   ``THRESHOLDS`` with the final head alone or averaged with MotionNet's (``HEAD_WEIGHTS``);
 * refinement, with the chosen decision, every pair of: ``beta0`` (the moving probability a car's
   points need in a highly dynamic scene) from the model's own value and ``BETA0S``; ``theta1``
-  (past matches with moving boxes that make a box move) the model's own value or ``theta0``,
-  which switches rule 3 off (a box cannot match in more than theta0 past scans).
+  (a box whose evidence said moving in more than theta1 of the last theta0 scans moves) from
+  0 to ``theta0``; theta0 switches rule 3 off (a box cannot match in more than theta0 scans).
 
 Scores are the moving IoU over the counted scans (labelled, from ``--warmup`` on), as
 ``evaluate`` and ``report`` count them. Weights are never touched: only ``config.decision``,
@@ -18,7 +18,7 @@ Scores are the moving IoU over the counted scans (labelled, from ``--warmup`` on
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +29,7 @@ from .data.kitti import Sequence
 from .decision import Decision
 from .export import load_exported
 from .metrics import MovingIoU
-from .refinement import Refiner
+from .refinement import Refiner, box_point_sets
 from .segmenter import Segmenter
 
 THRESHOLDS = tuple(round(0.5 + 0.05 * i, 2) for i in range(10))  # 0.5 ... 0.95
@@ -49,6 +49,12 @@ class ScanRecord:
     boxes: dict
     pose: np.ndarray
     counted: bool
+    members: dict = field(default_factory=dict)  # z_lift -> box_point_sets, shared by the candidates
+
+    def box_members(self, z_lift: float) -> list:
+        if z_lift not in self.members:
+            self.members[z_lift] = box_point_sets(self.xyz, self.boxes["boxes"], z_lift)
+        return self.members[z_lift]
 
 
 def collect(model, sequences, warmup: int, scans: int | None, progress: bool = True) -> list[list[ScanRecord]]:
@@ -90,7 +96,8 @@ def score(records: list[list[ScanRecord]], decision: Decision, refinement: dict 
         for r in rows:
             moving, prob = decide(decision, r)
             if refiner is not None:
-                moving, _ = refiner(r.xyz, moving, prob, r.boxes["boxes"], r.boxes["labels"], r.pose)
+                moving, _ = refiner(r.xyz, moving, prob, r.boxes["boxes"], r.boxes["labels"], r.pose,
+                                    r.box_members(refiner.cfg["z_lift"]))
             if r.counted:
                 iou.add(moving, r.truth)
                 iou.fn += r.missed_moving
@@ -100,7 +107,8 @@ def score(records: list[list[ScanRecord]], decision: Decision, refinement: dict 
 def refinement_candidates(refinement: dict) -> list[tuple[float, int]]:
     """(beta0, theta1) pairs, the model's own values first."""
     beta0s = [refinement["beta0"]] + [b for b in BETA0S if b != refinement["beta0"]]
-    theta1s = [int(refinement["theta1"])] + [t for t in [int(refinement["theta0"])] if t != int(refinement["theta1"])]
+    own = int(refinement["theta1"])
+    theta1s = [own] + [t for t in range(int(refinement["theta0"]) + 1) if t != own]
     return [(b, t) for t in theta1s for b in beta0s]
 
 

@@ -41,9 +41,10 @@ class Refiner:
         self.history.clear()
 
     def __call__(self, xyz: np.ndarray, moving: np.ndarray, prob: np.ndarray, boxes: np.ndarray,
-                 labels: np.ndarray, pose: np.ndarray):
+                 labels: np.ndarray, pose: np.ndarray, members: list[np.ndarray] | None = None):
         """Refined per-point moving labels and per-box moving states; the scan joins the history."""
-        refined, box_moving, evidence = refine(xyz, moving, prob, boxes, labels, pose, list(self.history), self.cfg)
+        refined, box_moving, evidence = refine(xyz, moving, prob, boxes, labels, pose, list(self.history), self.cfg,
+                                               members)
         self.history.appendleft(PastInstances(np.array(boxes, np.float64).reshape(-1, 7),
                                               evidence, np.array(pose, np.float64)))
         return refined, box_moving
@@ -54,16 +55,17 @@ def box_point_sets(xyz: np.ndarray, boxes: np.ndarray, z_lift: float) -> list[np
     return points_in_each_box(xyz, boxes, z_lift)
 
 
-def refine(xyz, moving, prob, boxes, labels, pose, history: list[PastInstances], cfg: dict):
+def refine(xyz, moving, prob, boxes, labels, pose, history: list[PastInstances], cfg: dict, members=None):
     """Alg. 1. ``history`` is newest first; returns (moving labels, box moving states, box evidence:
-    the states of rules 1 and 2 alone, what the history keeps)."""
+    the states of rules 1 and 2 alone, what the history keeps). ``members``: box_point_sets of
+    (xyz, boxes, z_lift) when the caller already has them (calibrate scores many configs)."""
     moving = np.asarray(moving, bool)
     prob = np.asarray(prob, np.float64)
     boxes = np.asarray(boxes, np.float64).reshape(-1, 7)
     labels = np.asarray(labels, np.int64)
     n = len(boxes)
     state = np.zeros(n, bool)
-    members = box_point_sets(xyz, boxes, cfg["z_lift"])
+    members = box_point_sets(xyz, boxes, cfg["z_lift"]) if members is None else members
     # Rule 1 and the counts for rule 2.
     moving_cars = 0
     dynamic_candidate = np.zeros(n, bool)

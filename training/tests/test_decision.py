@@ -69,7 +69,7 @@ def test_calibrate_picks_the_best_candidate_and_predict_reproduces_its_scores(tm
     assert result["network_iou"] == max(row["iou"] for row in result["decisions"])
     assert result["refined_iou"] == max(row["iou"] for row in result["refinement"])
     assert {(row["beta0"], row["theta1"]) for row in result["refinement"]} == {
-        (b, t) for b in (1e-5, *BETA0S) for t in (3, 5)}  # the model's own values and the grid
+        (b, t) for b in (1e-5, *BETA0S) for t in range(6)}  # the model's own values and the grid
     assert "chosen" in format_result(result)
     header = json.loads(model_json.read_text())
     assert header["config"]["decision"] == result["chosen"]
