@@ -8,9 +8,8 @@
 //      points have moving probability > beta0 for more than half of them moves;
 //   3. a box matched (centre moved by the relative pose: |dx|, |dy| < match_xy, |dz| < match_z,
 //      every size differs by < match_size) to a moving box in more than theta1 of the past theta0
-//      scans moves. A past box is moving when that scan's own evidence (rules 1 and 2) said so:
-//      rule 3's verdicts are not kept, or a parked car called moving theta1 + 1 times would stay
-//      moving on its own verdicts for ever (refinement.py's docstring);
+//      scans moves. The history keeps the refined states, rule 3's included, so a matched box
+//      stays moving while it keeps matching (a latch; refinement.py's docstring says why);
 //   4. every point in a moving box moves; the others keep the network's label.
 // A box's points are those inside it once lifted by z_lift (tested in double); a point may belong
 // to several boxes.
@@ -50,15 +49,14 @@ std::vector<int32_t> box_owners(const PointsXYZd& xyz, const std::vector<Box>& b
 
 /// What the history keeps of one scan: copies (never views of the caller's data).
 struct PastInstances {
-  std::vector<Box> boxes;          // in that scan's sensor frame (Box::moving = evidence)
-  std::vector<uint8_t> moving;     // per box, that scan's evidence (rules 1 and 2, not rule 3)
+  std::vector<Box> boxes;          // in that scan's sensor frame (Box::moving = refined state)
+  std::vector<uint8_t> moving;     // refined moving state per box
   Eigen::Matrix4d pose = Eigen::Matrix4d::Identity();  // that scan's sensor pose (odometry frame)
 };
 
 struct RefinementOutput {
   std::vector<uint8_t> moving;      // per point, refined label
   std::vector<uint8_t> box_moving;  // per box, refined state
-  std::vector<uint8_t> box_evidence;  // per box, the state of rules 1 and 2 alone (what the history keeps)
 };
 
 /// For each current box, the number of past scans (history newest first, all of it is used) in
@@ -99,7 +97,7 @@ class Refiner {
   const std::deque<PastInstances>& history() const { return history_; }  // newest first
 
  private:
-  void remember(const std::vector<Box>& boxes, const std::vector<uint8_t>& box_evidence,
+  void remember(const std::vector<Box>& boxes, const std::vector<uint8_t>& box_moving,
                 const Eigen::Matrix4d& pose);
   std::vector<const PastInstances*> history_view() const;
 

@@ -226,8 +226,6 @@ RefinementOutput refine_rows(const Rows& rows, const std::vector<uint8_t>& movin
   if (moving_cars > cfg.beta1) {
     for (std::size_t k = 0; k < n; ++k) state[k] = state[k] || dynamic_candidate[k];
   }
-  RefinementOutput out;
-  out.box_evidence = state;
   // Rule 3: instances that were moving in the past.
   if (n && !history.empty()) {
     const std::size_t used = std::min(history.size(), static_cast<std::size_t>(std::max(cfg.theta0, 0)));
@@ -236,6 +234,7 @@ RefinementOutput refine_rows(const Rows& rows, const std::vector<uint8_t>& movin
     for (std::size_t k = 0; k < n; ++k) state[k] = state[k] || matches[k] > cfg.theta1;
   }
   // Rule 4: points in moving boxes move; all others keep the network's label.
+  RefinementOutput out;
   out.moving.resize(moving.size());
   for (std::size_t i = 0; i < moving.size(); ++i) out.moving[i] = moving[i] != 0;
   for (std::size_t k = 0; k < n; ++k) {
@@ -322,14 +321,14 @@ std::vector<const PastInstances*> Refiner::history_view() const {
   return view;
 }
 
-void Refiner::remember(const std::vector<Box>& boxes, const std::vector<uint8_t>& box_evidence,
+void Refiner::remember(const std::vector<Box>& boxes, const std::vector<uint8_t>& box_moving,
                        const Eigen::Matrix4d& pose) {
   const std::size_t keep = static_cast<std::size_t>(std::max(cfg_.theta0, 0));
   if (keep == 0) return;  // deque(maxlen=0) keeps nothing
   PastInstances past;
   past.boxes = boxes;  // copies
-  past.moving = box_evidence;
-  for (std::size_t k = 0; k < past.boxes.size(); ++k) past.boxes[k].moving = box_evidence[k] != 0;
+  past.moving = box_moving;
+  for (std::size_t k = 0; k < past.boxes.size(); ++k) past.boxes[k].moving = box_moving[k] != 0;
   past.pose = pose;
   history_.push_front(std::move(past));
   while (history_.size() > keep) history_.pop_back();
@@ -339,14 +338,14 @@ RefinementOutput Refiner::operator()(const PointsXYZI& points, const std::vector
                                      const std::vector<float>& probability, const std::vector<Box>& boxes,
                                      const Eigen::Matrix4d& pose) {
   RefinementOutput out = refine(points, moving, probability, boxes, pose, history_view(), cfg_);
-  remember(boxes, out.box_evidence, pose);
+  remember(boxes, out.box_moving, pose);
   return out;
 }
 RefinementOutput Refiner::operator()(const PointsXYZd& xyz, const std::vector<uint8_t>& moving,
                                      const std::vector<double>& probability, const std::vector<Box>& boxes,
                                      const Eigen::Matrix4d& pose) {
   RefinementOutput out = refine(xyz, moving, probability, boxes, pose, history_view(), cfg_);
-  remember(boxes, out.box_evidence, pose);
+  remember(boxes, out.box_moving, pose);
   return out;
 }
 

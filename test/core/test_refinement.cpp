@@ -169,20 +169,19 @@ TEST(Refinement, Rule3NeedsMoreThanTheta1MatchesAndMatchingSizes) {
   EXPECT_EQ(refiner(s.xyz, still, zero, bigger, I).box_moving, (std::vector<uint8_t>{0}));
 }
 
-// test_rule3_reads_past_evidence_so_a_verdict_cannot_sustain_itself of test_refinement.py.
-TEST(Refinement, Rule3ReadsPastEvidenceSoAVerdictCannotSustainItself) {
+// test_rule3_verdicts_join_the_history_so_a_matched_box_stays_moving of test_refinement.py.
+TEST(Refinement, Rule3VerdictsJoinTheHistorySoAMatchedBoxStaysMoving) {
   Refiner refiner(CFG);
   const Scene s = scene(1, {1.0});
   const std::vector<uint8_t> still(s.moving.size(), 0);
   const std::vector<double> zero(s.moving.size(), 0.0);
   const Eigen::Matrix4d I = Eigen::Matrix4d::Identity();
   for (int k = 0; k < 4; ++k) refiner(s.xyz, s.moving, s.prob, s.boxes, I);
-  std::vector<uint8_t> states;
-  for (int k = 0; k < 4; ++k) states.push_back(refiner(s.xyz, still, zero, s.boxes, I).box_moving.at(0));
-  EXPECT_EQ(states, (std::vector<uint8_t>{1, 1, 0, 0}));
-  std::vector<uint8_t> kept;
-  for (const PastInstances& past : refiner.history()) kept.push_back(past.moving.at(0));
-  EXPECT_EQ(kept, (std::vector<uint8_t>{0, 0, 0, 0, 1}));
+  for (int k = 0; k < 8; ++k) EXPECT_EQ(refiner(s.xyz, still, zero, s.boxes, I).box_moving, (std::vector<uint8_t>{1}));
+  for (const PastInstances& past : refiner.history()) EXPECT_EQ(past.moving, (std::vector<uint8_t>{1}));
+  // once the box stops matching (it is gone for theta0 scans) the latch is released
+  for (int k = 0; k < CFG.theta0; ++k) refiner(s.xyz, still, zero, std::vector<Box>{}, I);
+  EXPECT_EQ(refiner(s.xyz, still, zero, s.boxes, I).box_moving, (std::vector<uint8_t>{0}));
 }
 
 TEST(Refinement, HistoryIsKeptByValueAndBounded) {

@@ -18,6 +18,10 @@ RECIPES = {
                   ("04", "highway", 15, 250, "hdl64"), ("05", "parking", 16, 250, "hdl64"),
                   ("06", "parking", 17, 250, "hdl64"), ("07", "intersection", 18, 250, "hdl64")],
         "val": [("08", "urban", 21, 150, "hdl64"), ("09", "intersection", 22, 150, "hdl64")],
+        # with val, what `train.py calibrate` chooses the decision rule and refinement settings on;
+        # kept out of val so that fit's checkpoint choice stays as it was (docs/TRAINING.md)
+        "calibration": [("14", "urban", 23, 150, "hdl64"), ("15", "highway", 24, 150, "hdl64"),
+                        ("16", "parking", 25, 150, "hdl64"), ("17", "intersection", 26, 150, "hdl64")],
         "test": [("10", "urban", 31, 150, "hdl64"), ("11", "highway", 32, 150, "hdl64"),
                  ("12", "parking", 33, 150, "hdl64"), ("13", "intersection", 34, 150, "hdl64")],
         "generalization": [("20", "urban", 41, 100, "vlp32"), ("21", "highway", 42, 100, "vlp32"),

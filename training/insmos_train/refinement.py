@@ -3,11 +3,12 @@
 Mirrored by ``src/core/refinement.cpp``; ``tests/test_refinement.py`` and the gtest cases check the
 rules one by one.
 
-Rule 3 reads each past scan's own *evidence*: the box states of rules 1 and 2, before rule 3
-itself. Alg. 1 lists the past instance labels I_j with the network's predictions, and storing the
-refined states instead closes a loop: a parked car called moving in theta1 + 1 of theta0 scans
-would then stay moving for ever on its own verdicts (measured on simulated urban scenes,
-docs/results_notes.md).
+The history keeps each scan's *refined* box states, rule 3's verdicts included (as the authors'
+code does): a box matched to a moving box in more than theta1 of theta0 scans stays moving for as
+long as it keeps matching, even once the network sees no motion in it. That holds slow or
+intermittently seen movers, and can latch a parked car. Keeping only rules 1-2's evidence
+instead scored lower on every validation and calibration sequence but one (docs/TRAINING.md,
+"Calibration"), so this latch is the semantics; ``calibrate`` chooses theta1.
 """
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ class PastInstances:
     """What the history keeps of one scan (copies, never views of live arrays)."""
 
     boxes: np.ndarray  # (K, 7) in that scan's sensor frame
-    moving: np.ndarray  # (K,) bool, that scan's evidence (rules 1 and 2, not rule 3)
+    moving: np.ndarray  # (K,) bool, the refined states
     pose: np.ndarray  # (4, 4) sensor pose in the odometry frame
 
 
@@ -43,10 +44,9 @@ class Refiner:
     def __call__(self, xyz: np.ndarray, moving: np.ndarray, prob: np.ndarray, boxes: np.ndarray,
                  labels: np.ndarray, pose: np.ndarray, members: list[np.ndarray] | None = None):
         """Refined per-point moving labels and per-box moving states; the scan joins the history."""
-        refined, box_moving, evidence = refine(xyz, moving, prob, boxes, labels, pose, list(self.history), self.cfg,
-                                               members)
+        refined, box_moving = refine(xyz, moving, prob, boxes, labels, pose, list(self.history), self.cfg, members)
         self.history.appendleft(PastInstances(np.array(boxes, np.float64).reshape(-1, 7),
-                                              evidence, np.array(pose, np.float64)))
+                                              box_moving.copy(), np.array(pose, np.float64)))
         return refined, box_moving
 
 
@@ -56,9 +56,9 @@ def box_point_sets(xyz: np.ndarray, boxes: np.ndarray, z_lift: float) -> list[np
 
 
 def refine(xyz, moving, prob, boxes, labels, pose, history: list[PastInstances], cfg: dict, members=None):
-    """Alg. 1. ``history`` is newest first; returns (moving labels, box moving states, box evidence:
-    the states of rules 1 and 2 alone, what the history keeps). ``members``: box_point_sets of
-    (xyz, boxes, z_lift) when the caller already has them (calibrate scores many configs)."""
+    """Alg. 1. ``history`` is newest first; returns (moving labels, box moving states). ``members``:
+    box_point_sets of (xyz, boxes, z_lift) when the caller already has them (calibrate scores many
+    configs on the same scans)."""
     moving = np.asarray(moving, bool)
     prob = np.asarray(prob, np.float64)
     boxes = np.asarray(boxes, np.float64).reshape(-1, 7)
@@ -81,7 +81,6 @@ def refine(xyz, moving, prob, boxes, labels, pose, history: list[PastInstances],
     # Rule 2: a highly dynamic scene (more than beta1 moving cars).
     if moving_cars > cfg["beta1"]:
         state |= dynamic_candidate
-    evidence = state.copy()
     # Rule 3: instances that were moving in the past.
     if n and history:
         matches = count_moving_matches(boxes, pose, history[: int(cfg["theta0"])], cfg)
@@ -91,7 +90,7 @@ def refine(xyz, moving, prob, boxes, labels, pose, history: list[PastInstances],
     for k, idx in enumerate(members):
         if state[k]:
             refined[idx] = True
-    return refined, state, evidence
+    return refined, state
 
 
 def count_moving_matches(boxes: np.ndarray, pose: np.ndarray, history: list[PastInstances], cfg: dict) -> np.ndarray:

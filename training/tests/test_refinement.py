@@ -34,7 +34,7 @@ def scene(n_boxes, moving_share, labels=None, prob=None):
 
 def test_rule1_box_with_mostly_moving_points_moves_entirely():
     xyz, moving, prob, boxes, labels = scene(2, [0.7, 0.5])
-    refined, state, _ = refine(xyz, moving, prob, boxes, labels, np.eye(4), [], CFG)
+    refined, state = refine(xyz, moving, prob, boxes, labels, np.eye(4), [], CFG)
     assert state.tolist() == [True, False]
     assert refined[:40].all()  # every point of box 0 is moving now
     assert refined[40:].sum() == 20  # box 1 keeps the network's labels
@@ -43,8 +43,8 @@ def test_rule1_box_with_mostly_moving_points_moves_entirely():
 def test_points_outside_boxes_keep_their_label():
     xyz, moving, prob, boxes, labels = scene(1, [1.0])
     extra = np.array([[50.0, 0, 0], [60.0, 0, 0]])
-    refined, _, _ = refine(np.vstack([xyz, extra]), np.r_[moving, True, False], np.r_[prob, 0.9, 0.0], boxes, labels,
-                           np.eye(4), [], CFG)
+    refined, _ = refine(np.vstack([xyz, extra]), np.r_[moving, True, False], np.r_[prob, 0.9, 0.0], boxes, labels,
+                        np.eye(4), [], CFG)
     assert refined[-2:].tolist() == [True, False]
 
 
@@ -52,18 +52,18 @@ def test_rule2_highly_dynamic_scene_promotes_cars_with_low_confidence():
     # 6 cars with 40 % moving points (> alpha1 = 0.3, < alpha0): more than beta1 = 5 moving cars
     xyz, moving, _, boxes, labels = scene(7, [0.4] * 6 + [0.0])
     prob = np.full(len(xyz), 1e-4)  # above beta0 = 1e-5 everywhere
-    refined, state, _ = refine(xyz, moving, prob, boxes, labels, np.eye(4), [], CFG)
+    refined, state = refine(xyz, moving, prob, boxes, labels, np.eye(4), [], CFG)
     assert state.all()
     # with only 5 such cars the scene is not highly dynamic
     xyz, moving, _, boxes, labels = scene(6, [0.4] * 5 + [0.0])
-    _, state, _ = refine(xyz, moving, np.full(len(xyz), 1e-4), boxes, labels, np.eye(4), [], CFG)
+    _, state = refine(xyz, moving, np.full(len(xyz), 1e-4), boxes, labels, np.eye(4), [], CFG)
     assert not state.any()
 
 
 def test_rule2_only_applies_to_cars():
     xyz, moving, _, boxes, _ = scene(7, [0.4] * 7)
     labels = np.array([CAR] * 6 + [PEDESTRIAN])
-    _, state, _ = refine(xyz, moving, np.full(len(xyz), 1e-4), boxes, labels, np.eye(4), [], CFG)
+    _, state = refine(xyz, moving, np.full(len(xyz), 1e-4), boxes, labels, np.eye(4), [], CFG)
     assert state.tolist() == [True] * 6 + [False]
 
 
@@ -113,19 +113,22 @@ def test_history_is_kept_by_value_and_bounded():
 def test_ground_points_under_a_box_are_not_taken_in():
     xyz, moving, prob, boxes, labels = scene(1, [1.0])
     ground = np.array([[0.0, 0.0, -0.79], [0.5, 0.2, -0.78]])  # within 3 cm above the box bottom (-0.8)
-    refined, _, _ = refine(np.vstack([xyz, ground]), np.r_[moving, False, False], np.r_[prob, 0, 0], boxes, labels,
-                           np.eye(4), [], CFG)
+    refined, _ = refine(np.vstack([xyz, ground]), np.r_[moving, False, False], np.r_[prob, 0, 0], boxes, labels,
+                        np.eye(4), [], CFG)
     assert refined[-2:].tolist() == [False, False]
 
 
-def test_rule3_reads_past_evidence_so_a_verdict_cannot_sustain_itself():
-    """A parked car the network called moving in 4 scans is moving by rule 3 while 4 of the last 5
-    scans had evidence, and static once they do not: rule 3's own verdicts are not evidence."""
+def test_rule3_verdicts_join_the_history_so_a_matched_box_stays_moving():
+    """The semantics calibrate was measured with: after 4 scans of moving evidence a box stays
+    moving through any number of still scans while it keeps matching (it latches)."""
     refiner = Refiner(CFG)
     xyz, moving, prob, boxes, labels = scene(1, [1.0])
     for _ in range(4):
         refiner(xyz, moving, prob, boxes, labels, np.eye(4))
     still, zero = np.zeros(len(xyz), bool), np.zeros(len(xyz))
-    states = [refiner(xyz, still, zero, boxes, labels, np.eye(4))[1][0] for _ in range(4)]
-    assert states == [True, True, False, False]
-    assert [bool(p.moving[0]) for p in refiner.history] == [False, False, False, False, True]
+    assert all(refiner(xyz, still, zero, boxes, labels, np.eye(4))[1][0] for _ in range(8))
+    assert all(bool(p.moving[0]) for p in refiner.history)
+    # once the box stops matching (it is gone for theta0 scans) the latch is released
+    for _ in range(CFG["theta0"]):
+        refiner(xyz, still, zero, np.zeros((0, 7)), labels[:0], np.eye(4))
+    assert not refiner(xyz, still, zero, boxes, labels, np.eye(4))[1][0]
