@@ -7,8 +7,8 @@ The history keeps each scan's *refined* box states, rule 3's verdicts included (
 code does): a box matched to a moving box in more than theta1 of theta0 scans stays moving for as
 long as it keeps matching, even once the network sees no motion in it. That holds slow or
 intermittently seen movers, and can latch a parked car. Keeping only rules 1-2's evidence
-instead scored lower on every validation and calibration sequence but one (docs/TRAINING.md,
-"Calibration"), so this latch is the semantics; ``calibrate`` chooses theta1.
+instead was measured and scored lower (docs/TRAINING.md, "Rule 3's history"), so this latch is
+the semantics; ``calibrate`` chooses theta1.
 """
 from __future__ import annotations
 
