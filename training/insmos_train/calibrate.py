@@ -8,7 +8,7 @@ from the stored probabilities, so the whole grid costs one pass of the network:
   ``THRESHOLDS`` with the final head alone or averaged with MotionNet's (``HEAD_WEIGHTS``);
 * refinement, with the chosen decision, every pair of: ``beta0`` (the moving probability a car's
   points need in a highly dynamic scene) from the model's own value and ``BETA0S``; ``theta1``
-  (a box whose evidence said moving in more than theta1 of the last theta0 scans moves) from
+  (a box matched to a moving box in more than theta1 of the last theta0 scans moves) from
   0 to ``theta0``; theta0 switches rule 3 off (a box cannot match in more than theta0 scans).
 
 Scores are the moving IoU over the counted scans (labelled, from ``--warmup`` on), as
