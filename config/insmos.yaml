@@ -24,3 +24,4 @@ diagnostic_period: 1.0      # s between /diagnostics
 # match_xy: 1.0
 # match_z: 0.5
 # match_size: 0.3
+# alpha_static: 0.0        # 0: off (the paper); the shipped model's calibration sets its own

@@ -10,7 +10,12 @@
 //      every size differs by < match_size) to a moving box in more than theta1 of the past theta0
 //      scans moves. The history keeps the refined states, rule 3's included, so a matched box
 //      stays moving while it keeps matching (a latch; refinement.py's docstring says why);
-//   4. every point in a moving box moves; the others keep the network's label.
+//   4. every point in a moving box moves; every point of a box that is not moving and whose moving
+//      share is < alpha_static is static (0 switches this off, as in the paper; moving wins where
+//      boxes overlap); the others keep the network's label.
+// Only scans the network saw with a full window join the Refiner's history (Segmenter passes
+// remember_scan): on the first N - 1 scans after a start or reset it calls most objects moving,
+// and rule 3 would latch them.
 // A box's points are those inside it once lifted by z_lift (tested in double); a point may belong
 // to several boxes.
 #pragma once
@@ -77,18 +82,18 @@ RefinementOutput refine(const PointsXYZd& xyz, const std::vector<uint8_t>& movin
                         const Eigen::Matrix4d& pose, const std::vector<const PastInstances*>& history,
                         const RefinementConfig& cfg);
 
-/// The Refiner of refinement.py: refine() against its history, then the scan joins the history
-/// (newest first, at most theta0 scans, stored by value).
+/// The Refiner of refinement.py: refine() against its history, then, with remember_scan, the scan
+/// joins the history (newest first, at most theta0 scans, stored by value).
 class Refiner {
  public:
   explicit Refiner(const RefinementConfig& cfg = RefinementConfig{});
 
   RefinementOutput operator()(const PointsXYZI& points, const std::vector<uint8_t>& moving,
                               const std::vector<float>& probability, const std::vector<Box>& boxes,
-                              const Eigen::Matrix4d& pose);
+                              const Eigen::Matrix4d& pose, bool remember_scan = true);
   RefinementOutput operator()(const PointsXYZd& xyz, const std::vector<uint8_t>& moving,
                               const std::vector<double>& probability, const std::vector<Box>& boxes,
-                              const Eigen::Matrix4d& pose);
+                              const Eigen::Matrix4d& pose, bool remember_scan = true);
 
   void reset() { history_.clear(); }
   /// New thresholds from the next call on; a smaller theta0 drops the oldest entries now.

@@ -29,6 +29,7 @@ struct RefinementConfig {
   double match_xy = 1.0;   // |dx|, |dy| below this (m) for a match
   double match_z = 0.5;    // |dz| below this (m)
   double match_size = 0.3; // every size differs by less than this (m)
+  double alpha_static = 0.0;  // a box no rule moves with a smaller moving share is static (0: off, the paper)
 };
 
 /// What the loaded model is (from NAME.json).
@@ -98,6 +99,8 @@ class Segmenter {
   /// New refinement thresholds from the next scan on (e.g. from dynamic_reconfigure).
   void set_refinement(const RefinementConfig& refinement);
   const RefinementConfig& refinement() const;
+  /// Scans in the refinement's history (only full windows join it; at most theta0).
+  std::size_t refinement_history_size() const;
 
   const ModelInfo& model_info() const;
   /// The window length in use (SegmenterConfig::n_scans, else the model's) and the thread count.

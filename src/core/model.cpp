@@ -223,6 +223,8 @@ RefinementConfig parse_refinement(const Fields& r) {
   c.match_xy = r.number("match_xy");
   c.match_z = r.number("match_z");
   c.match_size = r.number("match_size");
+  // Models exported before alpha_static existed lack it: off, as the paper.
+  c.alpha_static = r.has("alpha_static") ? r.number("alpha_static") : 0.0;
   return c;
 }
 

@@ -204,9 +204,10 @@ RefinementOutput refine_rows(const Rows& rows, const std::vector<uint8_t>& movin
   // Rule 1 and the counts for rule 2.
   int64_t moving_cars = 0;
   std::vector<uint8_t> dynamic_candidate(n, 0);
+  std::vector<double> shares(n, 0.0);
   for (std::size_t k = 0; k < n; ++k) {
     const std::vector<int64_t>& idx = members[k];
-    double share = 0.0;
+    double& share = shares[k];
     if (!idx.empty()) {
       int64_t m = 0;
       for (int64_t i : idx) m += moving[static_cast<std::size_t>(i)] != 0;
@@ -233,10 +234,15 @@ RefinementOutput refine_rows(const Rows& rows, const std::vector<uint8_t>& movin
     const std::vector<int64_t> matches = count_moving_matches(boxes, pose, recent, cfg);
     for (std::size_t k = 0; k < n; ++k) state[k] = state[k] || matches[k] > cfg.theta1;
   }
-  // Rule 4: points in moving boxes move; all others keep the network's label.
+  // Rule 4: points in moving boxes move; those of static boxes with a moving share below
+  // alpha_static are static; all others keep the network's label.
   RefinementOutput out;
   out.moving.resize(moving.size());
   for (std::size_t i = 0; i < moving.size(); ++i) out.moving[i] = moving[i] != 0;
+  for (std::size_t k = 0; k < n; ++k) {
+    if (state[k] || !(shares[k] < cfg.alpha_static)) continue;
+    for (int64_t i : members[k]) out.moving[static_cast<std::size_t>(i)] = 0;
+  }
   for (std::size_t k = 0; k < n; ++k) {
     if (!state[k]) continue;
     for (int64_t i : members[k]) out.moving[static_cast<std::size_t>(i)] = 1;
@@ -336,16 +342,16 @@ void Refiner::remember(const std::vector<Box>& boxes, const std::vector<uint8_t>
 
 RefinementOutput Refiner::operator()(const PointsXYZI& points, const std::vector<uint8_t>& moving,
                                      const std::vector<float>& probability, const std::vector<Box>& boxes,
-                                     const Eigen::Matrix4d& pose) {
+                                     const Eigen::Matrix4d& pose, bool remember_scan) {
   RefinementOutput out = refine(points, moving, probability, boxes, pose, history_view(), cfg_);
-  remember(boxes, out.box_moving, pose);
+  if (remember_scan) remember(boxes, out.box_moving, pose);
   return out;
 }
 RefinementOutput Refiner::operator()(const PointsXYZd& xyz, const std::vector<uint8_t>& moving,
                                      const std::vector<double>& probability, const std::vector<Box>& boxes,
-                                     const Eigen::Matrix4d& pose) {
+                                     const Eigen::Matrix4d& pose, bool remember_scan) {
   RefinementOutput out = refine(xyz, moving, probability, boxes, pose, history_view(), cfg_);
-  remember(boxes, out.box_moving, pose);
+  if (remember_scan) remember(boxes, out.box_moving, pose);
   return out;
 }
 

@@ -59,6 +59,7 @@ void Segmenter::reset() {
 
 void Segmenter::set_refinement(const RefinementConfig& refinement) { impl_->refiner.set_config(refinement); }
 const RefinementConfig& Segmenter::refinement() const { return impl_->refiner.config(); }
+std::size_t Segmenter::refinement_history_size() const { return impl_->refiner.history().size(); }
 const ModelInfo& Segmenter::model_info() const { return impl_->model.info(); }
 int Segmenter::n_scans() const { return impl_->window.n_scans(); }
 int Segmenter::num_threads() const { return impl_->pool.size(); }
@@ -101,7 +102,9 @@ SegmentationResult Segmenter::process(const PointsXYZI& points, const Eigen::Iso
   std::vector<uint8_t> moving;
   std::vector<uint8_t> box_moving(out.boxes.size(), 0);
   if (s.config.refine) {
-    RefinementOutput refined = s.refiner(window.points, net_moving, prob, out.boxes, pose_matrix);
+    // Only full windows teach the history (refinement.hpp).
+    const bool full_window = window.scans == s.window.n_scans();
+    RefinementOutput refined = s.refiner(window.points, net_moving, prob, out.boxes, pose_matrix, full_window);
     moving = std::move(refined.moving);
     box_moving = std::move(refined.box_moving);
   } else {

@@ -30,6 +30,7 @@ InsMOSConfig to_reconfigure(const RefinementConfig& r) {
   c.match_xy = r.match_xy;
   c.match_z = r.match_z;
   c.match_size = r.match_size;
+  c.alpha_static = r.alpha_static;
   return c;
 }
 
@@ -45,6 +46,7 @@ RefinementConfig from_reconfigure(const InsMOSConfig& c) {
   r.match_xy = c.match_xy;
   r.match_z = c.match_z;
   r.match_size = c.match_size;
+  r.alpha_static = c.alpha_static;
   return r;
 }
 
@@ -149,6 +151,7 @@ void InsMOSNodelet::start_ros_io() {
                 r.beta0, r.beta1, r.theta0, r.theta1);
     status.addf("refinement z_lift match_xy match_z match_size", "%g %g %g %g", r.z_lift, r.match_xy,
                 r.match_z, r.match_size);
+    status.addf("refinement alpha_static", "%g", r.alpha_static);
   });
   // Wall time: under use_sim_time a paused bag must not silence the diagnostics.
   diagnostics_timer_ = nh.createWallTimer(ros::WallDuration(options.diagnostic_period),

@@ -143,12 +143,13 @@ RefinementConfig RefinementOverrides::applied_to(RefinementConfig r) const {
   if (match_xy) r.match_xy = *match_xy;
   if (match_z) r.match_z = *match_z;
   if (match_size) r.match_size = *match_size;
+  if (alpha_static) r.alpha_static = *alpha_static;
   return r;
 }
 
 bool RefinementOverrides::empty() const {
   return !(alpha0 || alpha1 || beta0 || beta1 || theta0 || theta1 || z_lift || match_xy || match_z ||
-           match_size);
+           match_size || alpha_static);
 }
 
 Settings read_settings(const XmlRpc::XmlRpcValue& params, const std::string& default_model) {
@@ -175,6 +176,7 @@ Settings read_settings(const XmlRpc::XmlRpcValue& params, const std::string& def
   r.match_xy = p.number("match_xy");
   r.match_z = p.number("match_z");
   r.match_size = p.number("match_size");
+  r.alpha_static = p.number("alpha_static");
   validate(r.applied_to(RefinementConfig{}));
 
   NodeOptions& n = s.node;
@@ -210,6 +212,7 @@ void validate(const RefinementConfig& r) {
   check("match_xy", r.match_xy, 0, kMaxDistance);
   check("match_z", r.match_z, 0, kMaxDistance);
   check("match_size", r.match_size, 0, kMaxDistance);
+  check("alpha_static", r.alpha_static, 0, 1);
 }
 
 bool is_foreign_parameter(const std::string& name) {

@@ -35,7 +35,7 @@ struct NodeOptions {
 struct RefinementOverrides {
   std::optional<double> alpha0, alpha1, beta0;
   std::optional<int> beta1, theta0, theta1;
-  std::optional<double> z_lift, match_xy, match_z, match_size;
+  std::optional<double> z_lift, match_xy, match_z, match_size, alpha_static;
 
   RefinementConfig applied_to(RefinementConfig model_defaults) const;
   bool empty() const;

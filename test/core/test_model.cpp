@@ -315,6 +315,18 @@ TEST_F(ModelLoader, DecisionIsArgmaxWithoutASectionAndIsChecked) {
   EXPECT_ERROR_HAS(error_of(y.write(dir_)), "config.decision.moving_threshold: field is missing");
 }
 
+TEST_F(ModelLoader, AlphaStaticIsOffWhenAnOlderModelLacksIt) {
+  TinyModel t;
+  ASSERT_FALSE(t.header["config"]["refinement"].contains("alpha_static"));
+  EXPECT_EQ(Model(t.write(dir_)).info().refinement.alpha_static, 0.0);
+  TinyModel u;
+  u.header["config"]["refinement"]["alpha_static"] = 0.45;
+  EXPECT_DOUBLE_EQ(Model(u.write(dir_)).info().refinement.alpha_static, 0.45);
+  TinyModel v;
+  v.header["config"]["refinement"]["alpha_static"] = "half";
+  EXPECT_ERROR_HAS(error_of(v.write(dir_)), "config.refinement.alpha_static: expected a number");
+}
+
 TEST_F(ModelLoader, NonFiniteWeightAndBadOffsets) {
   TinyModel t;
   t.values["detector.head.heatmap.bias"][1] = NAN;

@@ -184,6 +184,57 @@ TEST(Refinement, Rule3VerdictsJoinTheHistorySoAMatchedBoxStaysMoving) {
   EXPECT_EQ(refiner(s.xyz, still, zero, s.boxes, I).box_moving, (std::vector<uint8_t>{0}));
 }
 
+TEST(Refinement, AlphaStaticMakesAMostlyStaticBoxStaticAndZeroSwitchesItOff) {
+  // box 0: 20 % moving points (below alpha_static 0.3): all static; box 1: 40 % keeps its labels;
+  // box 2: 70 % moves by rule 1 whatever alpha_static says; a moving point in no box keeps its label.
+  Scene s = scene(3, {0.2, 0.4, 0.7});
+  PointsXYZd extra(1, 3);
+  extra << 100.0, 0.0, 0.0;
+  const PointsXYZd xyz = vstack(s.xyz, extra);
+  s.moving.push_back(1);
+  s.prob.push_back(0.9);
+  RefinementConfig cfg = CFG;
+  cfg.alpha_static = 0.3;
+  const RefinementOutput out = refine(xyz, s.moving, s.prob, s.boxes, Eigen::Matrix4d::Identity(), {}, cfg);
+  EXPECT_EQ(out.box_moving, (std::vector<uint8_t>{0, 0, 1}));
+  EXPECT_EQ(count(out.moving, 0, 40), 0);
+  EXPECT_EQ(count(out.moving, 40, 80), 16);
+  EXPECT_EQ(count(out.moving, 80, 120), 40);
+  EXPECT_EQ(out.moving.back(), 1);
+  EXPECT_EQ(CFG.alpha_static, 0.0);  // the default: the paper's rules
+  EXPECT_EQ(count(refine(xyz, s.moving, s.prob, s.boxes, Eigen::Matrix4d::Identity(), {}, CFG).moving, 0, 40), 8);
+}
+
+TEST(Refinement, APointInAMovingAndAStaticBoxStaysMoving) {
+  Scene s = scene(1, {1.0});
+  const Box inner = box_at({1.0, 0.0, 0.0}, ObjectClass::Car, {1.6, 2.0, 1.6});  // over the cluster's right part
+  const std::vector<int64_t> shared = box_point_sets(s.xyz, {inner}, CFG.z_lift)[0];
+  for (int64_t i : shared) s.moving[static_cast<std::size_t>(i)] = 0;  // the inner box: no moving point
+  RefinementConfig cfg = CFG;
+  cfg.alpha0 = 0.3;
+  cfg.alpha_static = 0.2;
+  const RefinementOutput out =
+      refine(s.xyz, s.moving, s.prob, {s.boxes[0], inner}, Eigen::Matrix4d::Identity(), {}, cfg);
+  EXPECT_GT(shared.size(), 0u);
+  EXPECT_LT(shared.size(), 28u);
+  EXPECT_EQ(out.box_moving, (std::vector<uint8_t>{1, 0}));
+  EXPECT_EQ(count(out.moving), 40);  // every point is in the moving box 0
+}
+
+TEST(Refinement, ScansNotRememberedDoNotJoinTheHistory) {
+  // Segmenter passes remember_scan = false on partial windows: their boxes cannot feed rule 3.
+  Refiner refiner(CFG);
+  const Scene s = scene(1, {1.0});
+  const Eigen::Matrix4d I = Eigen::Matrix4d::Identity();
+  for (int k = 0; k < 8; ++k) {
+    EXPECT_EQ(refiner(s.xyz, s.moving, s.prob, s.boxes, I, false).box_moving, (std::vector<uint8_t>{1}));
+  }
+  EXPECT_TRUE(refiner.history().empty());
+  const std::vector<uint8_t> still(s.moving.size(), 0);
+  const std::vector<double> zero(s.moving.size(), 0.0);
+  EXPECT_EQ(refiner(s.xyz, still, zero, s.boxes, I).box_moving, (std::vector<uint8_t>{0}));
+}
+
 TEST(Refinement, HistoryIsKeptByValueAndBounded) {
   Refiner refiner(CFG);
   Scene s = scene(1, {1.0});

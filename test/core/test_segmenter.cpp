@@ -244,6 +244,22 @@ TEST(Segmenter, TimeJumpResetsTheWindowAndTheHistory) {
   EXPECT_EQ(seg.process(pts, pose_x(0), 10.2).window_scans, 1);
 }
 
+TEST(Segmenter, OnlyFullWindowsJoinTheRefinementHistory) {
+  // Partial windows (a start, a reset) are answered but never feed rule 3 (refinement.hpp).
+  REQUIRE_MODEL();
+  Segmenter seg(config_for(model_path));
+  const int n = seg.n_scans();
+  const std::size_t theta0 = static_cast<std::size_t>(seg.refinement().theta0);
+  ASSERT_GT(n, 1);
+  for (int k = 0; k < 2 * n; ++k) {
+    const SegmentationResult r = seg.process(street_scan(k, k), pose_x(k), 10.0 + 0.1 * k);
+    EXPECT_EQ(r.window_scans, std::min(k + 1, n));
+    EXPECT_EQ(seg.refinement_history_size(), k < n - 1 ? 0u : std::min<std::size_t>(k - n + 2, theta0)) << k;
+  }
+  seg.process(street_scan(0, 0), pose_x(0), 10.0);  // a stamp back in time: reset, a partial window again
+  EXPECT_EQ(seg.refinement_history_size(), 0u);
+}
+
 TEST(Segmenter, ResultsDoNotDependOnTheThreadCount) {
   REQUIRE_MODEL();
   Segmenter one(config_for(model_path, 1));

@@ -143,6 +143,7 @@ def test_manager_answers_every_scan(ros, ros_env, sim_data):
     assert count(result, "scans dropped") == 0
     # The thresholds in effect are the model's (tiny.json: 0.6 0.3 1e-05 5 5 3).
     assert result["diagnostics"]["refinement alpha0 alpha1 beta0 beta1 theta0 theta1"] == "0.6 0.3 1e-05 5 5 3"
+    assert result["diagnostics"]["refinement alpha_static"] == "0"  # tiny.json (the paper's config): off
     assert ros.get_param("/insmos/alpha0") == pytest.approx(0.6)
 
     # dynamic_reconfigure reaches the nodelet.

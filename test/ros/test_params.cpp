@@ -58,6 +58,7 @@ TEST(Params, EveryParameterIsRead) {
   p["alpha0"] = 0.7;
   p["theta0"] = 4;
   p["match_size"] = 0.5;
+  p["alpha_static"] = 0.4;
   p["use_sim_time"] = true;  // someone else's: not reported as unknown
   p["alhpa1"] = 0.1;         // a typo: reported
   const Settings s = read_settings(p, kDefaultModel);
@@ -81,6 +82,7 @@ TEST(Params, EveryParameterIsRead) {
   EXPECT_DOUBLE_EQ(r.alpha1, 0.35);  // not given: the model's
   EXPECT_EQ(r.theta0, 4);
   EXPECT_DOUBLE_EQ(r.match_size, 0.5);
+  EXPECT_DOUBLE_EQ(r.alpha_static, 0.4);
   EXPECT_EQ(r.theta1, model.theta1);
 }
 
@@ -96,6 +98,7 @@ TEST(Params, BadValuesNameTheParameter) {
       {"beta1", XmlRpc::XmlRpcValue(2.5), "expected an integer"},
       {"theta1", XmlRpc::XmlRpcValue(-1), "in [0, 1000]"},
       {"match_xy", XmlRpc::XmlRpcValue(-0.1), "in [0, 100]"},
+      {"alpha_static", XmlRpc::XmlRpcValue(1.2), "in [0, 1]"},
       {"n_scans", XmlRpc::XmlRpcValue(0), "in [1, 100]"},
       {"num_threads", XmlRpc::XmlRpcValue(0), "in [1, 256]"},
       {"refine", XmlRpc::XmlRpcValue(1), "true or false"},

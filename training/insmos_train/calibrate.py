@@ -1,19 +1,23 @@
-"""``train.py calibrate``: choose an exported model's decision rule and refinement ``beta0`` and
-``theta1`` on validation sequences, and write them into its ``NAME.json`` (docs/TRAINING.md, "Calibration").
+"""``train.py calibrate``: choose an exported model's decision rule and refinement ``beta0``,
+``theta1`` and ``alpha_static`` on validation sequences, and write them into its ``NAME.json``
+(docs/TRAINING.md, "Calibration").
 
 The model runs once over every validation scan (network only); each candidate is then scored
 from the stored probabilities, so the whole grid costs one pass of the network:
 
 * decision: the paper's ``argmax``, and ``threshold`` rules for every moving threshold of
   ``THRESHOLDS`` with the final head alone or averaged with MotionNet's (``HEAD_WEIGHTS``);
-* refinement, with the chosen decision, every pair of: ``beta0`` (the moving probability a car's
-  points need in a highly dynamic scene) from the model's own value and ``BETA0S``; ``theta1``
-  (a box matched to a moving box in more than theta1 of the last theta0 scans moves) from
-  0 to ``theta0``; theta0 switches rule 3 off (a box cannot match in more than theta0 scans).
+* refinement, with each of the ``TOP_DECISIONS`` best decisions (by their network IoU), every
+  combination of: ``beta0`` (the moving probability a car's points need in a highly dynamic
+  scene) from the model's own value and ``BETA0S``; ``theta1`` (a box matched to a moving box in
+  more than theta1 of the last theta0 scans moves) from 0 to ``theta0``, where theta0 switches
+  rule 3 off (a box cannot match in more than theta0 scans); ``alpha_static`` (a box no rule moves
+  with a smaller moving share is static) from the model's own value and ``ALPHA_STATICS``. The
+  decision and refinement are chosen together: the refinement changes which threshold is best.
 
 Scores are the moving IoU over the counted scans (labelled, from ``--warmup`` on), as
 ``evaluate`` and ``report`` count them. Weights are never touched: only ``config.decision``,
-``config.refinement.beta0``, ``config.refinement.theta1`` and a ``calibration`` record change.
+``config.refinement`` (``beta0``, ``theta1``, ``alpha_static``) and a ``calibration`` record change.
 """
 from __future__ import annotations
 
@@ -35,6 +39,8 @@ from .segmenter import Segmenter
 THRESHOLDS = tuple(round(0.5 + 0.05 * i, 2) for i in range(10))  # 0.5 ... 0.95
 HEAD_WEIGHTS = (0.0, 0.5)
 BETA0S = (0.5, 0.9)
+ALPHA_STATICS = (0.0, 0.3, 0.5, 0.6)  # up to alpha0: 0.6 leaves no box undecided
+TOP_DECISIONS = 5
 
 
 @dataclass
@@ -49,6 +55,7 @@ class ScanRecord:
     boxes: dict
     pose: np.ndarray
     counted: bool
+    full_window: bool = True  # the network saw all N scans: the refinement's history may keep it
     members: dict = field(default_factory=dict)  # z_lift -> box_point_sets, shared by the candidates
 
     def box_members(self, z_lift: float) -> list:
@@ -75,7 +82,7 @@ def collect(model, sequences, warmup: int, scans: int | None, progress: bool = T
             rows.append(ScanRecord(
                 xyz=points[v, :3], heads=torch.from_numpy(r.head_probability[v]), argmax=r.network_moving[v],
                 truth=truth[v], missed_moving=int((truth[~v] == 2).sum()), boxes=r.boxes, pose=seq.pose(i),
-                counted=labelled and i >= warmup))
+                counted=labelled and i >= warmup, full_window=r.window_scans == segmenter.window.n_scans))
         records.append(rows)
     return records
 
@@ -97,19 +104,21 @@ def score(records: list[list[ScanRecord]], decision: Decision, refinement: dict 
             moving, prob = decide(decision, r)
             if refiner is not None:
                 moving, _ = refiner(r.xyz, moving, prob, r.boxes["boxes"], r.boxes["labels"], r.pose,
-                                    r.box_members(refiner.cfg["z_lift"]))
+                                    r.box_members(refiner.cfg["z_lift"]), remember=r.full_window)
             if r.counted:
                 iou.add(moving, r.truth)
                 iou.fn += r.missed_moving
     return iou
 
 
-def refinement_candidates(refinement: dict) -> list[tuple[float, int]]:
-    """(beta0, theta1) pairs, the model's own values first."""
-    beta0s = [refinement["beta0"]] + [b for b in BETA0S if b != refinement["beta0"]]
-    own = int(refinement["theta1"])
-    theta1s = [own] + [t for t in range(int(refinement["theta0"]) + 1) if t != own]
-    return [(b, t) for t in theta1s for b in beta0s]
+def refinement_candidates(refinement: dict) -> list[dict]:
+    """{beta0, theta1, alpha_static} combinations, the model's own values first."""
+    def own_first(own, grid):
+        return [own] + [v for v in grid if v != own]
+    beta0s = own_first(refinement["beta0"], BETA0S)
+    theta1s = own_first(int(refinement["theta1"]), range(int(refinement["theta0"]) + 1))
+    statics = own_first(refinement.get("alpha_static", 0.0), ALPHA_STATICS)
+    return [dict(beta0=b, theta1=t, alpha_static=a) for a in statics for t in theta1s for b in beta0s]
 
 
 def decision_candidates() -> list[Decision]:
@@ -132,18 +141,21 @@ def calibrate(model_json, val_sequences, warmup: int = 9, scans: int | None = 40
     if not any(r.counted for rows in records for r in rows):
         raise ValueError("calibrate: no labelled scan from --warmup on in the validation sequences")
     table = [dict(decision=d, iou=score(records, d, None).iou) for d in decision_candidates()]
-    best = max(table, key=lambda row: row["iou"])  # first of equals: argmax, then lower thresholds
+    top = sorted(range(len(table)), key=lambda i: -table[i]["iou"])[:TOP_DECISIONS]  # stable: argmax, then lower thresholds
     refinement = dict(model.cfg["refinement"])
-    refined = [dict(beta0=b, theta1=t, iou=score(records, best["decision"], dict(refinement, beta0=b, theta1=t)).iou)
-               for b, t in refinement_candidates(refinement)]
-    best_refined = max(refined, key=lambda row: row["iou"])  # first of equals: the model's own values
+    refined = [dict(decision=i, **c, iou=score(records, table[i]["decision"], dict(refinement, **c)).iou)
+               for i in top for c in refinement_candidates(refinement)]
+    best = max(refined, key=lambda row: row["iou"])  # first of equals: the better decision, the model's own values
+    chosen = table[best["decision"]]
     result = dict(
         validation=[str(s) for s in val_sequences], warmup=warmup, scans=scans,
         scans_counted=sum(r.counted for rows in records for r in rows),
         decisions=[dict(describe=describe(row["decision"]), **row["decision"].to_cfg(), iou=row["iou"]) for row in table],
-        chosen=best["decision"].to_cfg(), network_iou=best["iou"], argmax_iou=table[0]["iou"],
-        refinement=[dict(row) for row in refined], chosen_beta0=best_refined["beta0"],
-        chosen_theta1=best_refined["theta1"], refined_iou=best_refined["iou"])
+        chosen=chosen["decision"].to_cfg(), network_iou=chosen["iou"], argmax_iou=table[0]["iou"],
+        best_network_iou=table[top[0]]["iou"],
+        refinement=[dict(row, decision=table[row["decision"]]["decision"].to_cfg()) for row in refined],
+        chosen_beta0=best["beta0"], chosen_theta1=best["theta1"], chosen_alpha_static=best["alpha_static"],
+        refined_iou=best["iou"])
     if write:
         write_choice(model_json, result)
     return result
@@ -154,6 +166,7 @@ def write_choice(model_json: Path, result: dict) -> None:
     header["config"]["decision"] = result["chosen"]
     header["config"]["refinement"]["beta0"] = result["chosen_beta0"]
     header["config"]["refinement"]["theta1"] = result["chosen_theta1"]
+    header["config"]["refinement"]["alpha_static"] = result["chosen_alpha_static"]
     header["calibration"] = {k: v for k, v in result.items() if k != "decisions"}
     model_json.write_text(json.dumps(header, indent=1) + "\n")
 
@@ -162,10 +175,12 @@ def format_result(result: dict) -> str:
     lines = [f"validation: {', '.join(result['validation'])}; {result['scans_counted']} counted scans "
              f"(from scan {result['warmup']} on)", "", "| decision | moving IoU, network |", "|---|---|"]
     lines += [f"| {row['describe']} | {row['iou']:.3f} |" for row in result["decisions"]]
-    lines += ["", f"chosen: {describe(Decision(**result['chosen']))} (IoU {result['network_iou']:.3f}; "
-              f"argmax {result['argmax_iou']:.3f})", "", "| refinement beta0 | theta1 | moving IoU, + refinement |",
-              "|---|---|---|"]
-    lines += [f"| {row['beta0']:g} | {row['theta1']} | {row['iou']:.3f} |" for row in result["refinement"]]
-    lines += ["", f"chosen beta0 {result['chosen_beta0']:g}, theta1 {result['chosen_theta1']} "
-              f"(IoU {result['refined_iou']:.3f})"]
+    lines += ["", f"the {TOP_DECISIONS} best decisions are scored with every refinement candidate", "",
+              "| decision | refinement beta0 | theta1 | alpha_static | moving IoU, + refinement |", "|---|---|---|---|---|"]
+    lines += [f"| {describe(Decision(**row['decision']))} | {row['beta0']:g} | {row['theta1']} | {row['alpha_static']:g} "
+              f"| {row['iou']:.3f} |" for row in result["refinement"]]
+    lines += ["", f"chosen: {describe(Decision(**result['chosen']))} (network IoU {result['network_iou']:.3f}; best "
+              f"network-only {result['best_network_iou']:.3f}; argmax {result['argmax_iou']:.3f}), beta0 "
+              f"{result['chosen_beta0']:g}, theta1 {result['chosen_theta1']}, alpha_static "
+              f"{result['chosen_alpha_static']:g} (IoU {result['refined_iou']:.3f})"]
     return "\n".join(lines)

@@ -191,7 +191,7 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--note", default=None, help="free text stored in the model's training info")
     x.set_defaults(run=_export)
 
-    c = sub.add_parser("calibrate", help="choose an exported model's decision threshold and refinement beta0 on "
+    c = sub.add_parser("calibrate", help="choose an exported model's decision threshold and refinement beta0, theta1, alpha_static on "
                                          "validation sequences (docs/TRAINING.md, Calibration) and write them into its .json")
     c.add_argument("--model", required=True, help="exported NAME.json")
     c.add_argument("val_sequences", nargs="+", help="validation sequence folders (SemanticKITTI layout, labelled)")

@@ -9,6 +9,15 @@ long as it keeps matching, even once the network sees no motion in it. That hold
 intermittently seen movers, and can latch a parked car. Keeping only rules 1-2's evidence
 instead was measured and scored lower (docs/TRAINING.md, "Rule 3's history"), so this latch is
 the semantics; ``calibrate`` chooses theta1.
+
+Only scans the network saw with a full window of N scans join the history (the segmenter says so
+with ``remember``): training only ever shows full windows, and on the first N - 1 scans of a run
+(or after a reset) the network calls most objects moving, parked cars included; rule 3 would latch
+them for as long as they stay in view.
+
+``alpha_static`` (not in the paper; 0 switches it off) is rule 1 the other way round: a box that no
+rule moves and whose share of moving points is below it is static, so are all its points (a point
+also inside a moving box stays moving).
 """
 from __future__ import annotations
 
@@ -30,7 +39,7 @@ class PastInstances:
 
 
 DEFAULTS = dict(alpha0=0.6, alpha1=0.3, beta0=1e-5, beta1=5, theta0=5, theta1=3,
-                z_lift=0.03, match_xy=1.0, match_z=0.5, match_size=0.3)
+                z_lift=0.03, match_xy=1.0, match_z=0.5, match_size=0.3, alpha_static=0.0)
 
 
 class Refiner:
@@ -42,11 +51,14 @@ class Refiner:
         self.history.clear()
 
     def __call__(self, xyz: np.ndarray, moving: np.ndarray, prob: np.ndarray, boxes: np.ndarray,
-                 labels: np.ndarray, pose: np.ndarray, members: list[np.ndarray] | None = None):
-        """Refined per-point moving labels and per-box moving states; the scan joins the history."""
+                 labels: np.ndarray, pose: np.ndarray, members: list[np.ndarray] | None = None,
+                 remember: bool = True):
+        """Refined per-point moving labels and per-box moving states; with ``remember`` (the
+        network saw a full window) the scan joins the history."""
         refined, box_moving = refine(xyz, moving, prob, boxes, labels, pose, list(self.history), self.cfg, members)
-        self.history.appendleft(PastInstances(np.array(boxes, np.float64).reshape(-1, 7),
-                                              box_moving.copy(), np.array(pose, np.float64)))
+        if remember:
+            self.history.appendleft(PastInstances(np.array(boxes, np.float64).reshape(-1, 7),
+                                                  box_moving.copy(), np.array(pose, np.float64)))
         return refined, box_moving
 
 
@@ -69,8 +81,9 @@ def refine(xyz, moving, prob, boxes, labels, pose, history: list[PastInstances],
     # Rule 1 and the counts for rule 2.
     moving_cars = 0
     dynamic_candidate = np.zeros(n, bool)
+    shares = np.zeros(n)
     for k, idx in enumerate(members):
-        share = moving[idx].mean() if len(idx) else 0.0
+        share = shares[k] = moving[idx].mean() if len(idx) else 0.0
         if share > cfg["alpha0"]:
             state[k] = True
         if labels[k] == CAR:
@@ -85,11 +98,13 @@ def refine(xyz, moving, prob, boxes, labels, pose, history: list[PastInstances],
     if n and history:
         matches = count_moving_matches(boxes, pose, history[: int(cfg["theta0"])], cfg)
         state |= matches > cfg["theta1"]
-    # Rule 4: points in moving boxes move; all others keep the network's label.
+    # Rule 4: points in moving boxes move; those of static boxes with a moving share below
+    # alpha_static are static; all others keep the network's label.
     refined = moving.copy()
-    for k, idx in enumerate(members):
-        if state[k]:
-            refined[idx] = True
+    for k in np.flatnonzero(~state & (shares < cfg["alpha_static"])):
+        refined[members[k]] = False
+    for k in np.flatnonzero(state):
+        refined[members[k]] = True
     return refined, state
 
 
@@ -98,15 +113,14 @@ def count_moving_matches(boxes: np.ndarray, pose: np.ndarray, history: list[Past
     counts = np.zeros(len(boxes), np.int64)
     centres = np.concatenate([boxes[:, :3], np.ones((len(boxes), 1))], axis=1)
     for past in history:
-        if len(past.boxes) == 0:
+        if not past.moving.any():
             continue
         to_past = np.linalg.inv(past.pose) @ np.asarray(pose, np.float64)
         moved = (centres @ to_past.T)[:, :3]
-        for k in range(len(boxes)):
-            d = np.abs(past.boxes[:, :3] - moved[k])
-            size = np.abs(past.boxes[:, 3:6] - boxes[k, 3:6])
-            match = ((d[:, 0] < cfg["match_xy"]) & (d[:, 1] < cfg["match_xy"]) & (d[:, 2] < cfg["match_z"])
-                     & (size < cfg["match_size"]).all(axis=1))
-            if (match & past.moving).any():
-                counts[k] += 1
+        was_moving = past.boxes[past.moving]
+        d = np.abs(was_moving[None, :, :3] - moved[:, None, :])  # (current, past moving, xyz)
+        size = np.abs(was_moving[None, :, 3:6] - boxes[:, None, 3:6])
+        match = ((d[..., 0] < cfg["match_xy"]) & (d[..., 1] < cfg["match_xy"]) & (d[..., 2] < cfg["match_z"])
+                 & (size < cfg["match_size"]).all(axis=2))
+        counts += match.any(axis=1)
     return counts

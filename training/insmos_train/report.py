@@ -401,8 +401,9 @@ def decision_section(model) -> str:
         return text + "; it was not calibrated.\n"
     seqs = ", ".join(Path(s).name for s in cal["validation"])
     r = header["config"]["refinement"]
-    return (f"{text}, and its refinement uses beta0 = {r['beta0']:g} and theta1 = {r['theta1']}"
-            f"{' (rule 3 off)' if r['theta1'] >= r['theta0'] else ''}: all chosen by "
+    return (f"{text}, and its refinement uses beta0 = {r['beta0']:g}, theta1 = {r['theta1']}"
+            f"{' (rule 3 off)' if r['theta1'] >= r['theta0'] else ''} and alpha_static = "
+            f"{r.get('alpha_static', 0.0):g}{' (off)' if not r.get('alpha_static', 0.0) else ''}: all chosen by "
             f"`train.py calibrate` on the validation sequences {seqs} ({cal['scans_counted']} scans from scan "
             f"{cal['warmup']} on). Validation moving IoU: argmax {cal['argmax_iou']:.3f}, chosen rule "
             f"{cal['network_iou']:.3f}, + refinement {cal['refined_iou']:.3f}. The test sequences took no part.\n")

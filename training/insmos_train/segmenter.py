@@ -23,6 +23,7 @@ class Result:
     network_moving: np.ndarray  # (N,) bool before refinement
     valid: np.ndarray  # (N,) bool, points that entered the network
     head_probability: np.ndarray  # (N, 2) float32 moving probability of the final and MotionNet heads
+    window_scans: int = 0  # scans in the window (N, fewer after a start or reset); only full ones join the history
     timings: dict = field(default_factory=dict)  # milliseconds per stage
 
 
@@ -64,7 +65,8 @@ class Segmenter:
         det = out["detections"][0]
         xyz = win_points[:n_current, :3]
         if self.refine:
-            moving_valid, box_moving = self.refiner(xyz, net_moving_valid, prob_valid, det["boxes"], det["labels"], pose)
+            moving_valid, box_moving = self.refiner(xyz, net_moving_valid, prob_valid, det["boxes"], det["labels"], pose,
+                                                    remember=len(frames) == self.window.n_scans)
         else:
             moving_valid, box_moving = net_moving_valid, np.zeros(len(det["boxes"]), bool)
         instance_valid = points_in_boxes(xyz, det["boxes"], self.refiner.cfg["z_lift"]) + 1
@@ -78,6 +80,7 @@ class Segmenter:
             network_moving=_scatter(valid, net_moving_valid, n, False),
             valid=valid,
             head_probability=_scatter(valid, heads_valid.astype(np.float32), n, 0.0),
+            window_scans=len(frames),
             timings=dict(window=1e3 * (t1 - t0), network=1e3 * (t2 - t1), refinement=1e3 * (t3 - t2),
                          total=1e3 * (t3 - t0)),
         )

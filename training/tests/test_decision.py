@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from insmos_train.calibrate import BETA0S, THRESHOLDS, HEAD_WEIGHTS, calibrate, format_result
+from insmos_train.calibrate import ALPHA_STATICS, BETA0S, HEAD_WEIGHTS, THRESHOLDS, TOP_DECISIONS, calibrate, format_result
 from insmos_train.decision import Decision
 from insmos_train.evaluate import evaluate
 from insmos_train.export import export_model, load_exported
@@ -66,15 +66,23 @@ def test_calibrate_picks_the_best_candidate_and_predict_reproduces_its_scores(tm
     result = calibrate(model_json, [sim_vlp16], warmup=2, scans=3, write=True, progress=False)
     assert result["scans_counted"] == 3
     assert len(result["decisions"]) == 1 + len(THRESHOLDS) * len(HEAD_WEIGHTS)
-    assert result["network_iou"] == max(row["iou"] for row in result["decisions"])
+    assert result["best_network_iou"] == max(row["iou"] for row in result["decisions"])
+    assert result["network_iou"] in [row["iou"] for row in result["decisions"]]
     assert result["refined_iou"] == max(row["iou"] for row in result["refinement"])
-    assert {(row["beta0"], row["theta1"]) for row in result["refinement"]} == {
-        (b, t) for b in (1e-5, *BETA0S) for t in range(6)}  # the model's own values and the grid
+    top = sorted(result["decisions"], key=lambda row: -row["iou"])[:TOP_DECISIONS]
+    assert {json.dumps(row["decision"], sort_keys=True) for row in result["refinement"]} == {
+        json.dumps({k: row[k] for k in ("rule", "moving_threshold", "motion_head_weight")}, sort_keys=True) for row in top}
+    assert {(row["beta0"], row["theta1"], row["alpha_static"]) for row in result["refinement"]} == {
+        (b, t, a) for b in (1e-5, *BETA0S) for t in range(6) for a in ALPHA_STATICS}  # the model's own values and the grid
+    assert len(result["refinement"]) == TOP_DECISIONS * 3 * 6 * len(ALPHA_STATICS)
+    chosen = max(result["refinement"], key=lambda row: row["iou"])
+    assert result["chosen"] == chosen["decision"] and result["chosen_alpha_static"] == chosen["alpha_static"]
     assert "chosen" in format_result(result)
     header = json.loads(model_json.read_text())
     assert header["config"]["decision"] == result["chosen"]
     assert header["config"]["refinement"]["beta0"] == result["chosen_beta0"]
     assert header["config"]["refinement"]["theta1"] == result["chosen_theta1"]
+    assert header["config"]["refinement"]["alpha_static"] == result["chosen_alpha_static"]
     assert header["calibration"]["network_iou"] == result["network_iou"]
     load_exported(model_json)  # still a valid model; the weights are untouched
     # The written model, run by predict and scored by evaluate over the same scans, gives the same IoUs.

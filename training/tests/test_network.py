@@ -125,6 +125,22 @@ def test_segmenter_answers_every_point_and_drops_invalid_ones(sim_vlp16, tiny_cf
     assert len(empty.moving) == 0
 
 
+def test_only_full_windows_join_the_refinement_history(sim_vlp16, tiny_cfg):
+    """Partial windows (a start, a reset) are answered but never feed rule 3 (refinement.py)."""
+    from insmos_train.data.kitti import Sequence
+
+    seq = Sequence(sim_vlp16)
+    seg = Segmenter(InsMOS(tiny_cfg).eval())
+    n = seg.window.n_scans
+    assert n > 1
+    for i in range(n):
+        result = seg.process(seq.scan(i), seq.pose(i), seq.time(i))
+        assert result.window_scans == i + 1
+        assert len(seg.refiner.history) == (1 if i == n - 1 else 0)
+    seg.process(seq.scan(0), seq.pose(0), seq.time(0))  # a stamp back in time: reset, a partial window again
+    assert len(seg.refiner.history) == 0
+
+
 def test_fixtures_hold_every_stage(tmp_path, sim_vlp16, tiny_cfg):
     out = write_fixtures(InsMOS(tiny_cfg), sim_vlp16, tmp_path, last_scan=3)
     names = json.loads((out / "fixtures.json").read_text())["tensors"]

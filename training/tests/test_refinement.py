@@ -2,7 +2,7 @@
 import numpy as np
 
 from insmos_train.data.boxes import CAR, PEDESTRIAN
-from insmos_train.refinement import DEFAULTS, Refiner, refine
+from insmos_train.refinement import DEFAULTS, Refiner, box_point_sets, refine
 
 CFG = dict(DEFAULTS)
 
@@ -132,3 +132,40 @@ def test_rule3_verdicts_join_the_history_so_a_matched_box_stays_moving():
     for _ in range(CFG["theta0"]):
         refiner(xyz, still, zero, np.zeros((0, 7)), labels[:0], np.eye(4))
     assert not refiner(xyz, still, zero, boxes, labels, np.eye(4))[1][0]
+
+
+def test_alpha_static_makes_a_mostly_static_box_static_and_zero_switches_it_off():
+    # box 0: 20 % moving points (below alpha_static 0.3): all static; box 1: 40 % keeps its labels;
+    # box 2: 70 % moves by rule 1 whatever alpha_static says.
+    xyz, moving, prob, boxes, labels = scene(3, [0.2, 0.4, 0.7])
+    extra = np.array([[100.0, 0, 0]])  # a moving point in no box keeps its label
+    xyz, moving, prob = np.vstack([xyz, extra]), np.r_[moving, True], np.r_[prob, 0.9]
+    refined, state = refine(xyz, moving, prob, boxes, labels, np.eye(4), [], dict(CFG, alpha_static=0.3))
+    assert state.tolist() == [False, False, True]
+    assert not refined[:40].any() and refined[40:80].sum() == 16 and refined[80:120].all() and refined[-1]
+    off, _ = refine(xyz, moving, prob, boxes, labels, np.eye(4), [], CFG)  # the default: the paper's rules
+    assert CFG["alpha_static"] == 0.0 and off[:40].sum() == 8
+
+
+def test_a_point_in_a_moving_and_a_static_box_stays_moving():
+    xyz, moving, prob, boxes, labels = scene(1, [1.0])
+    inner = box_at([1.0, 0.0, 0.0], size=(1.6, 2.0, 1.6))  # a smaller box over the cluster's right part
+    both = np.vstack([boxes, inner])
+    shared = box_point_sets(xyz, inner[None], CFG["z_lift"])[0]
+    moving = moving.copy()
+    moving[shared] = False  # the inner box: no moving point (static by alpha_static); box 0 still moves
+    refined, state = refine(xyz, moving, prob, both, np.array([CAR, CAR]), np.eye(4), [],
+                            dict(CFG, alpha0=0.3, alpha_static=0.2))
+    assert 0 < len(shared) < 28 and state.tolist() == [True, False]
+    assert refined.all()  # every point is in the moving box 0
+
+
+def test_scans_not_remembered_do_not_join_the_history():
+    """The segmenter passes remember=False on partial windows: their boxes cannot feed rule 3."""
+    refiner = Refiner(CFG)
+    xyz, moving, prob, boxes, labels = scene(1, [1.0])
+    for _ in range(8):
+        assert refiner(xyz, moving, prob, boxes, labels, np.eye(4), remember=False)[1][0]  # answered all the same
+    assert len(refiner.history) == 0
+    still, zero = np.zeros(len(xyz), bool), np.zeros(len(xyz))
+    assert not refiner(xyz, still, zero, boxes, labels, np.eye(4))[1][0]  # no latch from the unremembered scans
