@@ -167,7 +167,8 @@ def write_choice(model_json: Path, result: dict) -> None:
     header["config"]["refinement"]["beta0"] = result["chosen_beta0"]
     header["config"]["refinement"]["theta1"] = result["chosen_theta1"]
     header["config"]["refinement"]["alpha_static"] = result["chosen_alpha_static"]
-    header["calibration"] = {k: v for k, v in result.items() if k != "decisions"}
+    # The candidate tables are printed, not stored: the record says what was chosen, on what, how well.
+    header["calibration"] = {k: v for k, v in result.items() if k not in ("decisions", "refinement")}
     model_json.write_text(json.dumps(header, indent=1) + "\n")
 
 

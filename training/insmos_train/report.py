@@ -2,12 +2,14 @@
 
 Every number in the report comes from running the models here: Python predictions
 (``predict_sequence``), C++ predictions (``insmos_offline``, when built), and ``evaluate``.
-Predictions are cached under ``--work`` by (model file, sequence, refine, engine), so a rerun
-only computes what changed.
+Predictions are cached under ``--work`` by (model file, sequence, engine, the code that ran it:
+the ``insmos_train`` sources or the ``insmos_offline`` binary), so a rerun only computes what
+changed, and a change of the code (the refinement, say) is never answered from an older run.
 """
 from __future__ import annotations
 
 import datetime
+import functools
 import hashlib
 import json
 import subprocess
@@ -41,13 +43,31 @@ def _model_stamp(model) -> str:
     return f"{p.resolve()}:{p.stat().st_mtime_ns}"
 
 
+@functools.lru_cache(maxsize=None)
+def _python_code_stamp() -> str:
+    """A hash of the insmos_train sources (what predict_sequence runs)."""
+    h = hashlib.sha256()
+    for f in sorted(Path(__file__).resolve().parent.rglob("*")):
+        if f.suffix in (".py", ".cpp") and "__pycache__" not in f.parts:
+            h.update(f.name.encode() + f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def _code_stamp(engine: str, offline) -> str:
+    if engine == "python":
+        return _python_code_stamp()
+    st = Path(offline).resolve().stat()
+    return f"{Path(offline).resolve()}:{st.st_mtime_ns}:{st.st_size}"
+
+
 def predictions(model, sequence, work: Path, refine=True, engine="python", offline=None, last=None) -> Path:
     """Folder with predictions/ (and boxes/) of a model on a sequence (computed once).
 
     Both engines write the labels before refinement in the same pass (``network/``), so asking
     for refine=False after refine=True (or the other way round) costs nothing more.
     """
-    out = work / "predictions" / _key(_model_stamp(model), Path(sequence).resolve(), engine + "+network", last)
+    out = work / "predictions" / _key(_model_stamp(model), Path(sequence).resolve(), engine + "+network", last,
+                                      _code_stamp(engine, offline))
     if not (out / "timing.json").exists():
         if engine == "python":
             predict_sequence(model, sequence, out, refine=True, last=last, progress=False, network_dir=out / "network")

@@ -89,3 +89,27 @@ def test_moving_box_speeds_are_world_displacements_over_time(tmp_path, sim_vlp16
     dt = seq.time(1) - seq.time(0)
     assert abs(speeds[0] - 1.5 / dt) < 1e-3 * speeds[0]
     assert np.isnan(speeds[1])
+
+
+def test_the_prediction_cache_is_keyed_by_the_code_that_ran(tmp_path, monkeypatch):
+    """A rebuilt insmos_offline or edited insmos_train sources never answer from an older run."""
+    from insmos_train import report
+
+    binary = tmp_path / "insmos_offline"
+    binary.write_bytes(b"one")
+    before = report._code_stamp("cpp", binary)
+    binary.write_bytes(b"rebuilt")
+    assert report._code_stamp("cpp", binary) != before
+    assert report._code_stamp("python", None) == report._python_code_stamp()
+    # predictions() is asked for a folder that exists only under the other code stamp: it must run.
+    calls = []
+    monkeypatch.setattr(report, "predict_sequence", lambda *a, **k: calls.append(a))
+    model = tmp_path / "m.json"
+    model.write_text("{}")
+    monkeypatch.setattr(report, "_python_code_stamp", lambda: "old")
+    old = report.predictions(model, tmp_path, tmp_path / "work")
+    old.mkdir(parents=True)
+    (old / "timing.json").write_text("{}")
+    assert report.predictions(model, tmp_path, tmp_path / "work") == old and len(calls) == 1  # cached
+    monkeypatch.setattr(report, "_python_code_stamp", lambda: "new")
+    assert report.predictions(model, tmp_path, tmp_path / "work") != old and len(calls) == 2
