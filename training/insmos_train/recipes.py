@@ -24,6 +24,10 @@ RECIPES = {
                         ("16", "parking", 25, 150, "hdl64"), ("17", "intersection", 26, 150, "hdl64")],
         "test": [("10", "urban", 31, 150, "hdl64"), ("11", "highway", 32, 150, "hdl64"),
                  ("12", "parking", 33, 150, "hdl64"), ("13", "intersection", 34, 150, "hdl64")],
+        # a second hdl64 test split, added (2026-12-14) after every choice of the shipped model and
+        # its calibration, some of which had looked at "test": the report's untouched estimate
+        "test2": [("30", "urban", 51, 150, "hdl64"), ("31", "highway", 52, 150, "hdl64"),
+                  ("32", "parking", 53, 150, "hdl64"), ("33", "intersection", 54, 150, "hdl64")],
         "generalization": [("20", "urban", 41, 100, "vlp32"), ("21", "highway", 42, 100, "vlp32"),
                            ("22", "urban", 43, 100, "os128"), ("23", "highway", 44, 100, "os128")],
     },

@@ -8,6 +8,7 @@ changed, and a change of the code (the refinement, say) is never answered from a
 """
 from __future__ import annotations
 
+import ast
 import datetime
 import functools
 import hashlib
@@ -43,13 +44,33 @@ def _model_stamp(model) -> str:
     return f"{p.resolve()}:{p.stat().st_mtime_ns}"
 
 
+def _inference_sources() -> list[Path]:
+    """predict.py and every insmos_train module it imports, directly or not (the relative imports
+    of the package, read with ast), and the native kernel's source: what a prediction runs."""
+    package = Path(__file__).resolve().parent
+    seen, todo = set(), [package / "predict.py"]
+    while todo:
+        f = todo.pop()
+        if f in seen or not f.exists():
+            continue
+        seen.add(f)
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.level:
+                base = f.parent
+                for _ in range(node.level - 1):
+                    base = base.parent
+                stem = base.joinpath(*node.module.split(".")) if node.module else base
+                todo += [stem.with_suffix(".py"), stem / "__init__.py"]
+                todo += [stem / f"{a.name}.py" for a in node.names]  # `from . import x`
+    return sorted(seen) + sorted(package.glob("*.cpp"))
+
+
 @functools.lru_cache(maxsize=None)
 def _python_code_stamp() -> str:
-    """A hash of the insmos_train sources (what predict_sequence runs)."""
+    """A hash of the sources a Python prediction runs (edits elsewhere, report.py say, keep the cache)."""
     h = hashlib.sha256()
-    for f in sorted(Path(__file__).resolve().parent.rglob("*")):
-        if f.suffix in (".py", ".cpp") and "__pycache__" not in f.parts:
-            h.update(f.name.encode() + f.read_bytes())
+    for f in _inference_sources():
+        h.update(f.name.encode() + f.read_bytes())
     return h.hexdigest()[:16]
 
 
@@ -277,13 +298,19 @@ def _engine(model, work, offline) -> dict:
     return dict(model=model, engine="python")
 
 
-def generalization_table(model, sequences, work, offline=None, last=None, first=0) -> str:
+def generalization_table(model, sequences, work, offline=None, last=None, first=0, pooled=False) -> str:
+    """Per sequence (and with ``pooled`` over all of them) the moving IoU, on the C++ core where built."""
     lines = ["| test sequence | sensor, scenario | scans | moving IoU (+ refinement) | network only |", "|---|---|---|---|---|"]
     run = _engine(model, work, offline)
+    refined, network = [], []
     for seq in sequences:
         r = evaluate(predictions(sequence=seq, work=work, last=last, **run), seq, first)
         raw = evaluate(predictions(sequence=seq, work=work, refine=False, last=last, **run), seq, first)
+        refined.append(r), network.append(raw)
         lines.append(f"| {Path(seq).name} | {_scenario(seq)} | {r['scans']} | {_fmt(r['moving_iou'])} | {_fmt(raw['moving_iou'])} |")
+    if pooled and sequences:
+        lines.append(f"| **all** | | {sum(r['scans'] for r in refined)} | **{_fmt(_merged_iou(refined))}** "
+                     f"| **{_fmt(_merged_iou(network))}** |")
     return "\n".join(lines)
 
 
@@ -436,8 +463,9 @@ def write_report(model, data_root, out_md, work, figures, offline=None, ablation
     data_root, work, figures = Path(data_root), Path(work), Path(figures)
     figures.mkdir(parents=True, exist_ok=True)
     test = sorted(str(p) for p in (data_root / "test" / "sequences").iterdir())
-    general = sorted(str(p) for p in (data_root / "generalization" / "sequences").iterdir()) \
-        if (data_root / "generalization").is_dir() else []
+    general, second_test = ([] if not (data_root / split).is_dir() else
+                            sorted(str(p) for p in (data_root / split / "sequences").iterdir())
+                            for split in ("generalization", "test2"))
     last = None if scans is None else warmup + scans - 1
     which = _which(scans, warmup)
     table, merged = test_table(model, test, work, offline, last, warmup)
@@ -459,6 +487,12 @@ def write_report(model, data_root, out_md, work, figures, offline=None, ablation
              "By distance from the sensor (the horizontal distance of the point):\n",
              distance_table(model, test, work, last, warmup), "",
              "## Box detection (BEV AP on the test sequences)\n", ap_table(merged["python"]), ""]
+    if second_test:
+        parts += ["## A second test split, untouched\n",
+                  f"The `test2` split of the recipe (the same four hdl64 scenes, new seeds) was simulated after "
+                  f"every choice of the shipped model and its calibration: nothing was chosen, or looked at, on "
+                  f"it. {which[:1].upper() + which[1:]} of every sequence, by {engine}.\n",
+                  generalization_table(model, second_test, work, offline, last, warmup, pooled=True), ""]
     if ablation_runs:
         parts += ["## Ablation (the shape of the paper's Table IV)\n",
                   f"Every variant trained with the same budget (steps; see the training notes), evaluated by "

@@ -29,7 +29,7 @@ def test_network_labels_of_the_refined_pass_equal_a_no_refine_run(tmp_path, sim_
 
 def test_report_writes_every_section(tmp_path, sim_vlp16, tiny_cfg):
     data = tmp_path / "data"
-    for split, name in [("test", "10"), ("generalization", "20")]:
+    for split, name in [("test", "10"), ("generalization", "20"), ("test2", "30")]:
         (data / split / "sequences").mkdir(parents=True)
         (data / split / "sequences" / name).symlink_to(sim_vlp16)
     torch.manual_seed(4)
@@ -41,8 +41,10 @@ def test_report_writes_every_section(tmp_path, sim_vlp16, tiny_cfg):
                       training_run=tmp_path / "ablation" / "ablation_no_instances", warmup=2)
     text = md.read_text()
     for heading in ["## Moving IoU on the simulated test sequences", "## Box detection", "## Ablation",
-                    "## Generalisation", "## Pictures", "NOTES", "## Training", "## What is called moving"]:
+                    "## Generalisation", "## Pictures", "NOTES", "## Training", "## What is called moving",
+                    "## A second test split, untouched"]:
         assert heading in text, heading
+    assert re.search(r"^\| \*\*all\*\* \| \| 4 \| \*\*\d\.\d{3}\*\* \| \*\*\d\.\d{3}\*\* \|", text, re.M)  # test2 pooled
     # 4 scans counted after a warm-up of 2; no C++ column here
     assert re.search(r"^\| 10 \(.*\) \| 4 \| \d\.\d{3} \| \d\.\d{3} \| – \|", text, re.M)
     assert "4 scans from scan 2 on" in text
@@ -101,6 +103,9 @@ def test_the_prediction_cache_is_keyed_by_the_code_that_ran(tmp_path, monkeypatc
     binary.write_bytes(b"rebuilt")
     assert report._code_stamp("cpp", binary) != before
     assert report._code_stamp("python", None) == report._python_code_stamp()
+    sources = {p.name for p in report._inference_sources()}
+    assert {"predict.py", "segmenter.py", "refinement.py", "decision.py", "sparse.py", "kitti.py"} <= sources
+    assert not {"report.py", "recipes.py", "calibrate.py", "fit.py"} & sources  # editing these keeps the cache
     # predictions() is asked for a folder that exists only under the other code stamp: it must run.
     calls = []
     monkeypatch.setattr(report, "predict_sequence", lambda *a, **k: calls.append(a))
