@@ -453,7 +453,7 @@ def decision_section(model) -> str:
             f"{r.get('alpha_static', 0.0):g}{' (off)' if not r.get('alpha_static', 0.0) else ''}: all chosen by "
             f"`train.py calibrate` on the validation sequences {seqs} ({cal['scans_counted']} scans from scan "
             f"{cal['warmup']} on). Validation moving IoU: argmax {cal['argmax_iou']:.3f}, chosen rule "
-            f"{cal['network_iou']:.3f}, + refinement {cal['refined_iou']:.3f}. The test sequences took no part.\n")
+            f"{cal['network_iou']:.3f}, + refinement {cal['refined_iou']:.3f}. No test sequence took part in this choice.\n")
 
 
 def write_report(model, data_root, out_md, work, figures, offline=None, ablation_runs=None, real_kitti=None,
