@@ -101,7 +101,7 @@ def refine(xyz, moving, prob, boxes, labels, pose, history: list[PastInstances],
     # Rule 4: points in moving boxes move; those of static boxes with a moving share below
     # alpha_static are static; all others keep the network's label.
     refined = moving.copy()
-    for k in np.flatnonzero(~state & (shares < cfg["alpha_static"])):
+    for k in np.flatnonzero(~state & (shares < cfg.get("alpha_static", 0.0))):  # older models lack it: off
         refined[members[k]] = False
     for k in np.flatnonzero(state):
         refined[members[k]] = True
@@ -113,11 +113,11 @@ def count_moving_matches(boxes: np.ndarray, pose: np.ndarray, history: list[Past
     counts = np.zeros(len(boxes), np.int64)
     centres = np.concatenate([boxes[:, :3], np.ones((len(boxes), 1))], axis=1)
     for past in history:
-        if not past.moving.any():
+        was_moving = past.boxes[np.asarray(past.moving, bool)]
+        if len(was_moving) == 0:
             continue
         to_past = np.linalg.inv(past.pose) @ np.asarray(pose, np.float64)
         moved = (centres @ to_past.T)[:, :3]
-        was_moving = past.boxes[past.moving]
         d = np.abs(was_moving[None, :, :3] - moved[:, None, :])  # (current, past moving, xyz)
         size = np.abs(was_moving[None, :, 3:6] - boxes[:, None, 3:6])
         match = ((d[..., 0] < cfg["match_xy"]) & (d[..., 1] < cfg["match_xy"]) & (d[..., 2] < cfg["match_z"])
