@@ -55,7 +55,7 @@ class ScanRecord:
     boxes: dict
     pose: np.ndarray
     counted: bool
-    full_window: bool = True  # the network saw all N scans: the refinement's history may keep it
+    full_window: bool  # the network saw all N scans: the refinement's history may keep it
     members: dict = field(default_factory=dict)  # z_lift -> box_point_sets, shared by the candidates
 
     def box_members(self, z_lift: float) -> list:

@@ -101,7 +101,7 @@ def refine(xyz, moving, prob, boxes, labels, pose, history: list[PastInstances],
     # Rule 4: points in moving boxes move; those of static boxes with a moving share below
     # alpha_static are static; all others keep the network's label.
     refined = moving.copy()
-    for k in np.flatnonzero(~state & (shares < cfg.get("alpha_static", 0.0))):  # older models lack it: off
+    for k in np.flatnonzero(~state & (shares < cfg["alpha_static"])):
         refined[members[k]] = False
     for k in np.flatnonzero(state):
         refined[members[k]] = True

@@ -298,15 +298,17 @@ def _engine(model, work, offline) -> dict:
     return dict(model=model, engine="python")
 
 
-def generalization_table(model, sequences, work, offline=None, last=None, first=0, pooled=False) -> str:
-    """Per sequence (and with ``pooled`` over all of them) the moving IoU, on the C++ core where built."""
+def sequences_table(model, sequences, work, offline=None, last=None, first=0, pooled=False) -> str:
+    """Per sequence (and with ``pooled`` over all of them) the moving IoU, on the C++ core where built:
+    the other sensors' sequences and the test2 split."""
     lines = ["| test sequence | sensor, scenario | scans | moving IoU (+ refinement) | network only |", "|---|---|---|---|---|"]
     run = _engine(model, work, offline)
     refined, network = [], []
     for seq in sequences:
         r = evaluate(predictions(sequence=seq, work=work, last=last, **run), seq, first)
         raw = evaluate(predictions(sequence=seq, work=work, refine=False, last=last, **run), seq, first)
-        refined.append(r), network.append(raw)
+        refined.append(r)
+        network.append(raw)
         lines.append(f"| {Path(seq).name} | {_scenario(seq)} | {r['scans']} | {_fmt(r['moving_iou'])} | {_fmt(raw['moving_iou'])} |")
     if pooled and sequences:
         lines.append(f"| **all** | | {sum(r['scans'] for r in refined)} | **{_fmt(_merged_iou(refined))}** "
@@ -492,7 +494,7 @@ def write_report(model, data_root, out_md, work, figures, offline=None, ablation
                   f"The `test2` split of the recipe (the same four hdl64 scenes, new seeds) was simulated after "
                   f"every choice of the shipped model and its calibration: nothing was chosen, or looked at, on "
                   f"it. {which[:1].upper() + which[1:]} of every sequence, by {engine}.\n",
-                  generalization_table(model, second_test, work, offline, last, warmup, pooled=True), ""]
+                  sequences_table(model, second_test, work, offline, last, warmup, pooled=True), ""]
     if ablation_runs:
         parts += ["## Ablation (the shape of the paper's Table IV)\n",
                   f"Every variant trained with the same budget (steps; see the training notes), evaluated by "
@@ -503,7 +505,7 @@ def write_report(model, data_root, out_md, work, figures, offline=None, ablation
     if general:
         parts += ["## Generalisation to other sensors (trained on hdl64 only, no fine-tuning)\n",
                   f"{which[:1].upper() + which[1:]} of every sequence, by {engine}.\n",
-                  generalization_table(model, general, work, offline, last, warmup), ""]
+                  sequences_table(model, general, work, offline, last, warmup), ""]
     if real_kitti:
         parts += ["## The real SemanticKITTI scans in ../shared/data\n",
                   real_kitti_section(model, real_kitti, work, figures, offline), ""]
