@@ -24,6 +24,18 @@ double ms_since(Clock::time_point t) {
   return std::chrono::duration<double, std::milli>(Clock::now() - t).count();
 }
 
+// Every box answered is finite with a positive size. A network fed inputs far outside its
+// training range (intensities of 1e6 and more) overflows and decodes boxes with NaN/Inf fields;
+// such a box is no detection, so it goes before the refinement and the point owners see it.
+bool well_formed(const Box& b) {
+  return b.center.allFinite() && b.size.allFinite() && (b.size.array() > 0).all() && std::isfinite(b.yaw) &&
+         std::isfinite(b.score);
+}
+
+void drop_malformed_boxes(std::vector<Box>& boxes) {
+  boxes.erase(std::remove_if(boxes.begin(), boxes.end(), [](const Box& b) { return !well_formed(b); }), boxes.end());
+}
+
 int checked_n_scans(int n) {
   if (n < 1) throw std::invalid_argument("Segmenter: n_scans must be >= 1, got " + std::to_string(n));
   return n;
@@ -92,6 +104,7 @@ SegmentationResult Segmenter::process(const PointsXYZI& points, const Eigen::Iso
   result.timings.detector = out.detector_ms;
   result.timings.fusion = out.fusion_ms;
   result.network_stages = std::move(out.stage_ms);
+  drop_malformed_boxes(out.boxes);
 
   // ---- labels, refinement, instances
   const Clock::time_point t2 = Clock::now();

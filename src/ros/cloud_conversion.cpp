@@ -2,6 +2,7 @@
 
 #include <cmath>
 #include <cstring>
+#include <limits>
 #include <optional>
 
 #include <sensor_msgs/PointField.h>
@@ -39,6 +40,15 @@ double read_number(const std::uint8_t* p, std::uint8_t datatype) {
     case PointField::FLOAT32: return load<float>(p);
     default: return load<double>(p);  // FLOAT64; others are rejected by find_field
   }
+}
+
+// double -> float without undefined behaviour: a finite value beyond float's range becomes
+// +-inf (a float64 field may hold anything, and the cast of such a value is UB).
+float narrow(double value) {
+  constexpr double kMax = std::numeric_limits<float>::max();
+  if (value > kMax) return std::numeric_limits<float>::infinity();
+  if (value < -kMax) return -std::numeric_limits<float>::infinity();
+  return static_cast<float>(value);  // NaN stays NaN
 }
 
 struct Field {
@@ -111,12 +121,14 @@ const std::uint8_t* point_ptr(const sensor_msgs::PointCloud2& cloud, std::size_t
 ConvertedCloud to_points(const sensor_msgs::PointCloud2& cloud, const IntensitySource& intensity) {
   ConvertedCloud out;
   const std::size_t n = point_count(cloud);
-  out.points.resize(static_cast<Eigen::Index>(n), 4);
   if (n == 0) {
     out.has_intensity = !intensity.field.empty() && find_field(cloud, intensity.field, false).has_value();
     return out;  // an empty cloud is answered, whatever its fields
   }
+  // Before any allocation: the header's width x height may claim far more points than the data
+  // holds (2^40 points in 16 bytes would otherwise be a std::bad_alloc).
   check_extent(cloud);
+  out.points.resize(static_cast<Eigen::Index>(n), 4);
   const Field x = required_coordinate(cloud, "x");
   const Field y = required_coordinate(cloud, "y");
   const Field z = required_coordinate(cloud, "z");
@@ -138,13 +150,23 @@ ConvertedCloud to_points(const sensor_msgs::PointCloud2& cloud, const IntensityS
   for (std::size_t k = 0; k < n; ++k) {
     const std::uint8_t* p = point_ptr(cloud, k);
     const auto row = static_cast<Eigen::Index>(k);
-    out.points(row, 0) = static_cast<float>(read_number(p + x.offset, x.datatype));
-    out.points(row, 1) = static_cast<float>(read_number(p + y.offset, y.datatype));
-    out.points(row, 2) = static_cast<float>(read_number(p + z.offset, z.datatype));
-    out.points(row, 3) =
-        out.has_intensity ? static_cast<float>(read_number(p + i.offset, i.datatype)) * intensity.scale : 0.0f;
+    out.points(row, 0) = narrow(read_number(p + x.offset, x.datatype));
+    out.points(row, 1) = narrow(read_number(p + y.offset, y.datatype));
+    out.points(row, 2) = narrow(read_number(p + z.offset, z.datatype));
+    out.points(row, 3) = out.has_intensity ? narrow(read_number(p + i.offset, i.datatype) * intensity.scale) : 0.0f;
   }
   return out;
+}
+
+std::size_t clamp_intensities(PointsXYZI& points, const IntensityRange& range) {
+  std::size_t clamped = 0;
+  for (Eigen::Index k = 0; k < points.rows(); ++k) {
+    float& value = points(k, 3);
+    if (value >= range.min && value <= range.max) continue;  // NaN fails both tests
+    value = value > range.max ? range.max : range.min;     // NaN -> min
+    ++clamped;
+  }
+  return clamped;
 }
 
 sensor_msgs::PointCloud2 select_points(const sensor_msgs::PointCloud2& cloud,

@@ -36,8 +36,19 @@ struct ConvertedCloud {
   bool has_intensity = false;   // the intensity field was found
 };
 
-/// Throws MalformedCloud.
+/// Throws MalformedCloud (before allocating anything for the points). Values beyond float's
+/// range become +-inf.
 ConvertedCloud to_points(const sensor_msgs::PointCloud2& cloud, const IntensitySource& intensity);
+
+/// The intensities the model can take (after the scale): it was trained on KITTI's remission in
+/// [0, 1]; far larger values overflow the network (NaN boxes) and slow it down.
+struct IntensityRange {
+  float min = 0.0f;
+  float max = 1.0f;
+};
+
+/// Clamps every intensity (column 3) into `range` (NaN -> range.min); returns how many changed.
+std::size_t clamp_intensities(PointsXYZI& points, const IntensityRange& range);
 
 /// The points of `cloud` whose `moving` flag equals `want_moving`, with the input's fields and
 /// header, as one row (height 1). `moving` has one entry per point (width * height).

@@ -4,6 +4,7 @@
 #include <exception>
 #include <stdexcept>
 
+#include <boost/make_shared.hpp>
 #include <pluginlib/class_list_macros.hpp>
 #include <ros/package.h>
 #include <tf2_eigen/tf2_eigen.h>
@@ -57,6 +58,24 @@ std::string default_model_path() {
 
 }  // namespace
 
+template <typename Body>
+void InsMOSNodelet::contained(const char* where, const sensor_msgs::PointCloud2* scan, Body&& body) {
+  std::string what;
+  try {
+    body();
+    return;
+  } catch (const std::exception& e) {
+    what = e.what();
+  } catch (...) {
+    what = "an exception of unknown type";
+  }
+  if (scan) {
+    drop(ros1::DropReason::InternalError, *scan, std::string(where) + ": " + what);
+  } else {
+    NODELET_ERROR_THROTTLE(1.0, "%s: unexpected exception (please report): %s", where, what.c_str());
+  }
+}
+
 InsMOSNodelet::InsMOSNodelet() = default;
 
 InsMOSNodelet::~InsMOSNodelet() {
@@ -69,14 +88,30 @@ InsMOSNodelet::~InsMOSNodelet() {
 }
 
 void InsMOSNodelet::onInit() {
+  // Nothing may leave onInit but a std::exception, after a clear FATAL and with everything
+  // started so far stopped: the manager (nodelet::Loader) then unloads this nodelet alone and the
+  // others in the manager go on. Anything else (or a half-built nodelet) would take them down.
+  try {
+    init();
+  } catch (const std::exception& e) {
+    NODELET_FATAL("not started: %s", e.what());
+    shut_down();
+    throw std::runtime_error(std::string("insmos: ") + e.what());
+  } catch (...) {
+    NODELET_FATAL("not started: an unknown exception");
+    shut_down();
+    throw std::runtime_error("insmos: an unknown exception in onInit");
+  }
+}
+
+void InsMOSNodelet::init() {
   // Parameters: the whole private namespace at once, translated and checked in one place.
   XmlRpc::XmlRpcValue params;
   getPrivateNodeHandle().getParam(getPrivateNodeHandle().getNamespace(), params);
   try {
     settings_ = ros1::read_settings(params, default_model_path());
   } catch (const ros1::ParameterError& e) {
-    NODELET_FATAL("bad parameter %s", e.what());
-    throw;
+    throw std::runtime_error(std::string("bad parameter ") + e.what());
   }
   for (const std::string& name : settings_.unknown) {
     NODELET_WARN("unknown parameter ~%s is ignored (see docs/ROS.md for the parameters)", name.c_str());
@@ -85,6 +120,30 @@ void InsMOSNodelet::onInit() {
   start_reconfigure();
   processing_thread_ = std::thread(&InsMOSNodelet::processing_loop, this);
   start_ros_io();
+}
+
+// After a failed init: stops what was started, users of a part before the part (the tf filter
+// before the buffer, the timers before what they call, the processing thread first).
+void InsMOSNodelet::shut_down() {
+  {
+    std::lock_guard<std::mutex> lock(jobs_mutex_);
+    stopping_ = true;
+  }
+  jobs_changed_.notify_all();
+  if (processing_thread_.joinable()) processing_thread_.join();
+  cloud_sub_.unsubscribe();
+  tf_timeout_timer_.stop();
+  diagnostics_timer_.stop();
+  tf_filter_.reset();
+  tf_listener_.reset();
+  tf_buffer_.reset();
+  reconfigure_.reset();
+  diagnostics_.reset();
+  for (ros::Publisher* pub : {&moving_points_pub_, &static_points_pub_, &labeled_points_pub_, &boxes_pub_,
+                              &moving_boxes_pub_, &static_boxes_pub_, &markers_pub_}) {
+    pub->shutdown();
+  }
+  segmenter_.reset();
 }
 
 void InsMOSNodelet::load_model() {
@@ -96,11 +155,10 @@ void InsMOSNodelet::load_model() {
     segmenter_->set_refinement(refinement);
     refinement_in_use_ = refinement;
   } catch (const ros1::ParameterError& e) {
-    NODELET_FATAL("bad parameter %s (with the model's defaults from %s)", e.what(), path.c_str());
-    throw;
+    throw std::runtime_error(std::string("bad parameter ") + e.what() + " (with the model's defaults from " + path +
+                             ")");
   } catch (const std::exception& e) {
-    NODELET_FATAL("cannot load the model ~model = '%s': %s", path.c_str(), e.what());
-    throw std::runtime_error("insmos: cannot load the model '" + path + "': " + e.what());
+    throw std::runtime_error("cannot load the model ~model = '" + path + "': " + e.what());
   }
   const ModelInfo& info = segmenter_->model_info();
   NODELET_INFO("model '%s' (%s): window of %d scans every %.3f s, decision %s, refinement %s, %d threads",
@@ -141,21 +199,12 @@ void InsMOSNodelet::start_ros_io() {
   diagnostics_ = std::make_unique<diagnostic_updater::Updater>(nh, pnh, getName());
   diagnostics_->setHardwareID("insmos");
   diagnostics_->add("InsMOS", [this](diagnostic_updater::DiagnosticStatusWrapper& status) {
-    stats_.report(status);
-    status.add("model", segmenter_->model_info().path);
-    status.add("decision", describe(segmenter_->model_info().decision));
-    status.add("refine", settings_.segmenter.refine);
-    std::lock_guard<std::mutex> lock(refinement_mutex_);
-    const RefinementConfig& r = refinement_in_use_;
-    status.addf("refinement alpha0 alpha1 beta0 beta1 theta0 theta1", "%g %g %g %d %d %d", r.alpha0, r.alpha1,
-                r.beta0, r.beta1, r.theta0, r.theta1);
-    status.addf("refinement z_lift match_xy match_z match_size", "%g %g %g %g", r.z_lift, r.match_xy,
-                r.match_z, r.match_size);
-    status.addf("refinement alpha_static", "%g", r.alpha_static);
+    contained("diagnostics", nullptr, [&] { report(status); });
   });
   // Wall time: under use_sim_time a paused bag must not silence the diagnostics.
-  diagnostics_timer_ = nh.createWallTimer(ros::WallDuration(options.diagnostic_period),
-                                          [this](const ros::WallTimerEvent&) { diagnostics_->force_update(); });
+  diagnostics_timer_ = nh.createWallTimer(
+      ros::WallDuration(options.diagnostic_period),
+      [this](const ros::WallTimerEvent&) { contained("diagnostics", nullptr, [&] { diagnostics_->force_update(); }); });
 
   tf_buffer_ = std::make_unique<tf2_ros::Buffer>();
   tf_listener_ = std::make_unique<tf2_ros::TransformListener>(*tf_buffer_, nh);
@@ -177,14 +226,55 @@ void InsMOSNodelet::start_ros_io() {
                nh.resolveName("points").c_str(), options.odom_frame.c_str(), options.tf_timeout);
 }
 
+void InsMOSNodelet::report(diagnostic_updater::DiagnosticStatusWrapper& status) {
+  stats_.report(status);
+  status.add("model", segmenter_->model_info().path);
+  status.add("decision", describe(segmenter_->model_info().decision));
+  status.add("refine", settings_.segmenter.refine);
+  std::lock_guard<std::mutex> lock(refinement_mutex_);
+  const RefinementConfig& r = refinement_in_use_;
+  status.addf("refinement alpha0 alpha1 beta0 beta1 theta0 theta1", "%g %g %g %d %d %d", r.alpha0, r.alpha1,
+              r.beta0, r.beta1, r.theta0, r.theta1);
+  status.addf("refinement z_lift match_xy match_z match_size", "%g %g %g %g", r.z_lift, r.match_xy,
+              r.match_z, r.match_size);
+  status.addf("refinement alpha_static", "%g", r.alpha_static);
+}
+
 // ---------------------------------------------------------------- callback queue
 void InsMOSNodelet::on_cloud(const CloudConstPtr& cloud) {
   stats_.received();
+  contained("on_cloud", cloud.get(), [&] { accept_cloud(cloud); });
+}
+
+void InsMOSNodelet::accept_cloud(const CloudConstPtr& input) {
+  // tf at time 0 means "the latest transform": the scan would be aligned with a wrong pose.
+  if (input->header.stamp.isZero()) {
+    drop(ros1::DropReason::InvalidStamp, *input, "header.stamp is 0 (tf would give the latest pose, not the scan's)");
+    return;
+  }
+  CloudConstPtr cloud = input;
+  if (!input->header.frame_id.empty() && input->header.frame_id.front() == '/') {
+    // tf2 rejects "/velodyne" (tf1 style, old bags, some drivers); the outputs carry "velodyne".
+    auto renamed = boost::make_shared<sensor_msgs::PointCloud2>(*input);
+    renamed->header.frame_id = ros1::strip_leading_slash(input->header.frame_id);
+    NODELET_WARN_ONCE("cloud frame_id '%s' has a leading slash, which tf2 does not accept: using '%s'",
+                      input->header.frame_id.c_str(), renamed->header.frame_id.c_str());
+    cloud = renamed;
+  }
   waiting_for_tf_[cloud.get()] = WaitingForTf{Clock::now(), cloud->header.frame_id, cloud->header.stamp};
-  tf_filter_->add(cloud);
+  try {
+    tf_filter_->add(cloud);
+  } catch (...) {
+    // Counted once: by the filter's failure callback if it got that far, else by contained().
+    if (waiting_for_tf_.erase(cloud.get())) throw;
+  }
 }
 
 void InsMOSNodelet::on_tf_ready(const CloudConstPtr& cloud) {
+  contained("on_tf_ready", cloud.get(), [&] { queue_job(cloud); });
+}
+
+void InsMOSNodelet::queue_job(const CloudConstPtr& cloud) {
   auto waiting = waiting_for_tf_.find(cloud.get());
   if (waiting == waiting_for_tf_.end()) return;  // timed out before: counted already
   const Clock::time_point arrived = waiting->second.arrived;
@@ -217,6 +307,11 @@ void InsMOSNodelet::on_tf_ready(const CloudConstPtr& cloud) {
 
 void InsMOSNodelet::on_tf_failure(const CloudConstPtr& cloud,
                                   tf2_ros::filter_failure_reasons::FilterFailureReason reason) {
+  contained("on_tf_failure", nullptr, [&] { count_tf_failure(cloud, reason); });
+}
+
+void InsMOSNodelet::count_tf_failure(const CloudConstPtr& cloud,
+                                     tf2_ros::filter_failure_reasons::FilterFailureReason reason) {
   if (!waiting_for_tf_.erase(cloud.get())) return;  // timed out before: counted already
   switch (reason) {
     case tf2_ros::filter_failure_reasons::EmptyFrameID:
@@ -233,6 +328,10 @@ void InsMOSNodelet::on_tf_failure(const CloudConstPtr& cloud,
 }
 
 void InsMOSNodelet::check_tf_timeouts(const ros::WallTimerEvent&) {
+  contained("check_tf_timeouts", nullptr, [&] { drop_tf_timeouts(); });
+}
+
+void InsMOSNodelet::drop_tf_timeouts() {
   const Clock::time_point now = Clock::now();
   const auto timeout = std::chrono::duration<double>(settings_.node.tf_timeout);
   for (auto it = waiting_for_tf_.begin(); it != waiting_for_tf_.end();) {
@@ -251,7 +350,11 @@ void InsMOSNodelet::check_tf_timeouts(const ros::WallTimerEvent&) {
   }
 }
 
-void InsMOSNodelet::on_reconfigure(InsMOSConfig& config, std::uint32_t /*level*/) {
+void InsMOSNodelet::on_reconfigure(InsMOSConfig& config, std::uint32_t level) {
+  contained("dynamic_reconfigure", nullptr, [&] { reconfigure(config, level); });
+}
+
+void InsMOSNodelet::reconfigure(const InsMOSConfig& config, std::uint32_t /*level*/) {
   const RefinementConfig refinement = from_reconfigure(config);
   try {
     ros1::validate(refinement);  // the .cfg ranges already clamp; this keeps one rule
@@ -280,7 +383,7 @@ void InsMOSNodelet::processing_loop() {
       job = std::move(jobs_.front());
       jobs_.pop_front();
     }
-    process(job);
+    contained("processing", job.cloud.get(), [&] { process(job); });
   }
 }
 
@@ -309,6 +412,14 @@ void InsMOSNodelet::process(const Job& job) {
   if (!converted.has_intensity && !settings_.node.intensity_field.empty() && converted.points.rows() > 0) {
     NODELET_WARN_ONCE("the clouds have no field '%s' (~intensity_field): intensity 0 is used",
                       settings_.node.intensity_field.c_str());
+  }
+  const std::size_t clamped = ros1::clamp_intensities(
+      converted.points, {settings_.node.intensity_min, settings_.node.intensity_max});
+  if (clamped > 0) {
+    NODELET_WARN_THROTTLE(10.0, "%zu of %ld intensities (after ~intensity_scale = %g) were outside [%g, %g] "
+                          "(~intensity_min, ~intensity_max) and were clamped; the model expects KITTI's remission in "
+                          "[0, 1]: check ~intensity_scale", clamped, static_cast<long>(converted.points.rows()),
+                          settings_.node.intensity_scale, settings_.node.intensity_min, settings_.node.intensity_max);
   }
   const Clock::time_point converted_at = Clock::now();
   latency.convert = ms_between(start, converted_at);
@@ -343,6 +454,7 @@ void InsMOSNodelet::process(const Job& job) {
   ros1::ScanSummary summary;
   summary.points = n;
   summary.invalid_points = result.invalid_points;
+  summary.clamped_intensities = clamped;
   summary.moving_points = static_cast<std::size_t>(std::count_if(result.moving.begin(), result.moving.end(), [](std::uint8_t m) { return m != 0; }));
   summary.boxes = result.boxes.size();
   summary.moving_boxes = static_cast<std::size_t>(

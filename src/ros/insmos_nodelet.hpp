@@ -61,15 +61,28 @@ class InsMOSNodelet : public nodelet::Nodelet {
   };
 
   void onInit() override;
+  void init();
+  void shut_down();
   void load_model();
   void start_reconfigure();
   void start_ros_io();
 
+  // Runs `body` (a callback's work) so that no exception leaves it: an unexpected one is logged
+  // and, where a scan is given, counted as its drop (internal_error).
+  template <typename Body>
+  void contained(const char* where, const sensor_msgs::PointCloud2* scan, Body&& body);
+
   void on_cloud(const CloudConstPtr& cloud);
+  void accept_cloud(const CloudConstPtr& cloud);
   void on_tf_ready(const CloudConstPtr& cloud);
+  void queue_job(const CloudConstPtr& cloud);
   void on_tf_failure(const CloudConstPtr& cloud, tf2_ros::filter_failure_reasons::FilterFailureReason reason);
+  void count_tf_failure(const CloudConstPtr& cloud, tf2_ros::filter_failure_reasons::FilterFailureReason reason);
   void check_tf_timeouts(const ros::WallTimerEvent&);
+  void drop_tf_timeouts();
   void on_reconfigure(InsMOSConfig& config, std::uint32_t level);
+  void reconfigure(const InsMOSConfig& config, std::uint32_t level);
+  void report(diagnostic_updater::DiagnosticStatusWrapper& status);
   void drop(ros1::DropReason reason, const sensor_msgs::PointCloud2& cloud, const std::string& why);
 
   void processing_loop();

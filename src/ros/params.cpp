@@ -121,16 +121,41 @@ class Reader {
   std::set<std::string> read_;
 };
 
+// The thresholds' ranges, shared by parameter reading and the check of the resolved config.
+constexpr double kMaxDistance = 100.0;  // m, match and lift distances
+constexpr int kMaxCount = 1000;         // cars, past scans, matches
+constexpr double kMaxIntensity = 1e9;   // |intensity_min|, |intensity_max|: well inside float
+
+// The intensity (field value x scale, then clamped into [min, max]). The scale is bounded so
+// that the product stays a float; the range defaults to the model's training range, KITTI's
+// remission in [0, 1].
+void read_intensity(Reader& p, NodeOptions& n) {
+  n.intensity_field = p.text("intensity_field").value_or(n.intensity_field);
+  n.intensity_scale = static_cast<float>(
+      p.in_range("intensity_scale", p.number("intensity_scale"), 1e-9, 1e9).value_or(n.intensity_scale));
+  n.intensity_min = static_cast<float>(
+      p.in_range("intensity_min", p.number("intensity_min"), -kMaxIntensity, kMaxIntensity).value_or(n.intensity_min));
+  n.intensity_max = static_cast<float>(
+      p.in_range("intensity_max", p.number("intensity_max"), -kMaxIntensity, kMaxIntensity).value_or(n.intensity_max));
+  if (!(n.intensity_min < n.intensity_max)) {
+    p.fail("intensity_max", "expected a value above ~intensity_min (" + std::to_string(n.intensity_min) + ")");
+  }
+}
+
+// Seconds between diagnostics. Below the lower bound the wall timer would spin a core
+// publishing /diagnostics; above the upper one ros::WallDuration overflows (it throws from
+// 2^31 s on, late in onInit).
+double read_diagnostic_period(Reader& p, double fallback) {
+  return p.in_range("diagnostic_period", p.number("diagnostic_period"), kMinDiagnosticPeriod, kMaxDiagnosticPeriod)
+      .value_or(fallback);
+}
+
+}  // namespace
+
 std::string strip_leading_slash(std::string frame) {
   while (!frame.empty() && frame.front() == '/') frame.erase(0, 1);
   return frame;
 }
-
-// The thresholds' ranges, shared by parameter reading and the check of the resolved config.
-constexpr double kMaxDistance = 100.0;  // m, match and lift distances
-constexpr int kMaxCount = 1000;         // cars, past scans, matches
-
-}  // namespace
 
 RefinementConfig RefinementOverrides::applied_to(RefinementConfig r) const {
   if (alpha0) r.alpha0 = *alpha0;
@@ -182,13 +207,10 @@ Settings read_settings(const XmlRpc::XmlRpcValue& params, const std::string& def
   NodeOptions& n = s.node;
   n.odom_frame = strip_leading_slash(p.text("odom_frame").value_or(n.odom_frame));
   if (n.odom_frame.empty()) p.fail("odom_frame", "expected a frame id");
-  n.intensity_field = p.text("intensity_field").value_or(n.intensity_field);
-  n.intensity_scale = static_cast<float>(
-      p.positive("intensity_scale", p.number("intensity_scale")).value_or(n.intensity_scale));
+  read_intensity(p, n);
   n.tf_timeout = p.positive("tf_timeout", p.number("tf_timeout")).value_or(n.tf_timeout);
   n.queue_size = p.in_range("queue_size", p.integer("queue_size"), 1, 1000).value_or(n.queue_size);
-  n.diagnostic_period =
-      p.positive("diagnostic_period", p.number("diagnostic_period")).value_or(n.diagnostic_period);
+  n.diagnostic_period = read_diagnostic_period(p, n.diagnostic_period);
 
   s.unknown = p.unread();
   return s;

@@ -25,10 +25,16 @@ struct NodeOptions {
   std::string odom_frame = "odom";           // fixed frame the sensor pose is looked up in
   std::string intensity_field = "intensity"; // cloud field read as intensity; "" = none (0)
   float intensity_scale = 1.0f;              // intensity = field value * scale
+  float intensity_min = 0.0f;                // intensities outside [min, max] are clamped (counted)
+  float intensity_max = 1.0f;
   double tf_timeout = 0.5;                   // s (wall) a scan may wait for its tf
   int queue_size = 5;                        // scans waiting for the core (for tf: max(this, 10))
   double diagnostic_period = 1.0;            // s (wall) between diagnostics
 };
+
+/// ~diagnostic_period's range (s).
+constexpr double kMinDiagnosticPeriod = 0.05;
+constexpr double kMaxDiagnosticPeriod = 3600.0;
 
 /// Refinement thresholds given as parameters; the rest come from the model's defaults, which
 /// are known only once the model is loaded.
@@ -55,6 +61,10 @@ Settings read_settings(const XmlRpc::XmlRpcValue& params, const std::string& def
 /// Throws ParameterError naming the threshold when a value is out of its range (after the
 /// overrides are applied to the model's defaults, which may themselves be odd).
 void validate(const RefinementConfig& refinement);
+
+/// "velodyne" for "/velodyne": tf2 rejects frame ids with a leading slash (old bags and some
+/// drivers still send them).
+std::string strip_leading_slash(std::string frame);
 
 /// Private parameters that belong to other parts of the node (nodelet, roslaunch), so an
 /// unknown-parameter warning skips them.

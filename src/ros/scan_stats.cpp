@@ -25,6 +25,8 @@ const char* reason_name(DropReason reason) {
     case DropReason::MalformedCloud: return "malformed_cloud";
     case DropReason::Overloaded: return "overloaded";
     case DropReason::CoreException: return "core_exception";
+    case DropReason::InvalidStamp: return "invalid_stamp";
+    case DropReason::InternalError: return "internal_error";
     default: return "unknown";
   }
 }
@@ -56,6 +58,7 @@ void ScanStats::answered(const ScanLatency& latency, const ScanSummary& summary)
   ++answered_;
   ++period_answered_;
   history_resets_ += summary.history_reset;
+  clamped_intensities_ += summary.clamped_intensities;
   const auto values = latency_values(latency);
   for (std::size_t k = 0; k < kLatencies; ++k) latency_[k].add(values[k]);
   core_total_.add(latency.core.total);
@@ -90,6 +93,7 @@ void ScanStats::report(diagnostic_updater::DiagnosticStatusWrapper& status) {
     status.add(std::string("dropped: ") + reason_name(static_cast<DropReason>(k)), dropped_[k]);
   }
   status.add("history resets", history_resets_);
+  status.add("intensities clamped", clamped_intensities_);
   status.addf("input rate (Hz)", "%.2f", period > 0 ? double(period_received_) / period : 0.0);
   status.addf("output rate (Hz)", "%.2f", period > 0 ? double(period_answered_) / period : 0.0);
   for (std::size_t k = 0; k < kLatencies; ++k) {
@@ -100,6 +104,7 @@ void ScanStats::report(diagnostic_updater::DiagnosticStatusWrapper& status) {
   status.addf("latency end to end since start (ms, mean/max)", "%.2f / %.2f", end_to_end_.mean(), end_to_end_.max);
   status.add("last scan points", last_.points);
   status.add("last scan invalid points", last_.invalid_points);
+  status.add("last scan intensities clamped", last_.clamped_intensities);
   status.add("last scan moving points", last_.moving_points);
   status.add("last scan boxes", last_.boxes);
   status.add("last scan moving boxes", last_.moving_boxes);

@@ -25,6 +25,8 @@ enum class DropReason {
   MalformedCloud,  // unreadable layout, or an empty frame_id
   Overloaded,      // the core was busy and queue_size newer scans were waiting
   CoreException,   // Segmenter::process threw
+  InvalidStamp,    // header.stamp is 0: tf would answer with its latest pose, not the scan's
+  InternalError,   // an unexpected exception in the node's own code (logged; a bug to report)
   kCount
 };
 const char* reason_name(DropReason reason);  // "tf_timeout", ... (diagnostic keys "dropped: <name>")
@@ -42,6 +44,7 @@ struct ScanLatency {
 struct ScanSummary {
   std::size_t points = 0;
   std::size_t invalid_points = 0;
+  std::size_t clamped_intensities = 0;  // outside [intensity_min, intensity_max]
   std::size_t moving_points = 0;
   std::size_t boxes = 0;
   std::size_t moving_boxes = 0;
@@ -77,7 +80,7 @@ class ScanStats {
   static constexpr std::size_t kLatencies = 11;
 
   mutable std::mutex mutex_;
-  std::uint64_t received_ = 0, answered_ = 0, history_resets_ = 0;
+  std::uint64_t received_ = 0, answered_ = 0, history_resets_ = 0, clamped_intensities_ = 0;
   std::array<std::uint64_t, kReasons> dropped_{};
   // Since the previous report.
   std::uint64_t period_received_ = 0, period_answered_ = 0, period_dropped_ = 0;

@@ -206,6 +206,28 @@ TEST(Segmenter, NonFiniteCoordinatesAreAnsweredStatic) {
   }
 }
 
+// Issue 18: intensities of 1e6 ... 3e38 on part of the points made the network decode boxes with
+// NaN/Inf fields. Whatever the input, every box answered is finite with a positive size.
+TEST(Segmenter, BoxesAreFiniteWithPositiveSizeEvenForHugeIntensities) {
+  REQUIRE_MODEL();
+  Segmenter segmenter(config_for(model_path));
+  const float huge[] = {1e6f, 1e12f, 1e20f, 3e38f, std::numeric_limits<float>::infinity()};
+  for (int scan = 0; scan < 6; ++scan) {
+    PointsXYZI p = street_scan(scan, 0.5 * scan, 8000);
+    for (Eigen::Index i = 0; i < p.rows(); i += 3) p(i, 3) = huge[(i / 3) % 5];
+    const SegmentationResult r = segmenter.process(p, pose_x(0.5 * scan), 0.1 * scan);
+    // Every point is answered (its probability may be NaN: the network overflows; the node
+    // clamps intensities into ~intensity_min/max before the core sees them).
+    ASSERT_EQ(r.moving.size(), static_cast<std::size_t>(p.rows()));
+    for (const Box& b : r.boxes) {
+      ASSERT_TRUE(b.center.allFinite() && b.size.allFinite() && std::isfinite(b.yaw) && std::isfinite(b.score))
+          << "scan " << scan << ": box at " << b.center.transpose() << " size " << b.size.transpose();
+      ASSERT_TRUE((b.size.array() > 0).all()) << "scan " << scan << ": size " << b.size.transpose();
+    }
+    for (std::int32_t owner : r.instance) ASSERT_LE(owner, static_cast<std::int32_t>(r.boxes.size()));
+  }
+}
+
 TEST(Segmenter, MoreThanAMillionPoints) {
   REQUIRE_MODEL();
   Segmenter seg(config_for(model_path, 2));

@@ -184,6 +184,50 @@ TEST(CloudConversion, MalformedCloudsAreRejectedWithTheReason) {
   }
 }
 
+// Issue 18: a header claiming 2^40 points over 16 bytes of data was a std::bad_alloc (to_points
+// allocated the points before checking the data), which took the whole nodelet manager down.
+TEST(CloudConversion, HeaderClaimingFarMorePointsThanItsDataIsMalformed) {
+  auto huge = make_cloud(kXYZI, 16, 1);
+  huge.width = 1u << 20;
+  huge.height = 1u << 20;
+  huge.row_step = huge.width * 16u;
+  expect_malformed(huge, "data has 16 bytes");
+  // The largest claims a header can make, on both layouts (packed and generic).
+  huge.width = huge.height = huge.row_step = 0xFFFFFFFFu;
+  huge.point_step = 1;
+  expect_malformed(huge, "data has 16 bytes");
+  huge.point_step = 0xFFFFFFFFu;
+  expect_malformed(huge, "row_step");
+}
+
+TEST(CloudConversion, Float64BeyondFloatBecomesInfinite) {
+  const std::vector<FieldSpec> fields = {{"x", 0, PointField::FLOAT64}, {"y", 8, PointField::FLOAT64},
+                                         {"z", 16, PointField::FLOAT64}, {"intensity", 24, PointField::FLOAT64}};
+  auto cloud = make_cloud(fields, 32, 2);
+  const double big = 1e300;
+  std::memcpy(cloud.data.data(), &big, 8);           // x of point 0
+  const double small = -1e300;
+  std::memcpy(cloud.data.data() + 32 + 24, &small, 8);  // intensity of point 1
+  const ConvertedCloud c = to_points(cloud, {"intensity", 1.0f});
+  EXPECT_EQ(c.points(0, 0), std::numeric_limits<float>::infinity());
+  EXPECT_EQ(c.points(1, 3), -std::numeric_limits<float>::infinity());
+  EXPECT_FLOAT_EQ(c.points(1, 0), 1.0f);
+}
+
+TEST(CloudConversion, IntensitiesOutsideTheRangeAreClampedAndCounted) {
+  PointsXYZI points(6, 4);
+  points.setZero();
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  const float values[] = {0.5f, 1e6f, 3e38f, -2.0f, nan, 1.0f};
+  for (int k = 0; k < 6; ++k) points(k, 3) = values[k];
+  EXPECT_EQ(clamp_intensities(points, IntensityRange{}), 4u);
+  const float expected[] = {0.5f, 1.0f, 1.0f, 0.0f, 0.0f, 1.0f};
+  for (int k = 0; k < 6; ++k) EXPECT_EQ(points(k, 3), expected[k]) << k;
+  EXPECT_EQ(clamp_intensities(points, IntensityRange{}), 0u);  // nothing left to clamp
+  EXPECT_EQ(clamp_intensities(points, IntensityRange{0.75f, 2.0f}), 3u);
+  EXPECT_EQ(points(0, 3), 0.75f);
+}
+
 TEST(CloudConversion, SelectPointsKeepsTheInputLayout) {
   const std::vector<FieldSpec> fields = {{"x", 0, PointField::FLOAT64}, {"y", 8, PointField::FLOAT64},
                                          {"z", 16, PointField::FLOAT64}, {"ring", 24, PointField::UINT16}};

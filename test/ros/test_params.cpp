@@ -39,6 +39,9 @@ TEST(Params, DefaultsWithoutParameters) {
     EXPECT_FLOAT_EQ(s.node.intensity_scale, 1.0f);
     EXPECT_DOUBLE_EQ(s.node.tf_timeout, 0.5);
     EXPECT_EQ(s.node.queue_size, 5);
+    EXPECT_FLOAT_EQ(s.node.intensity_min, 0.0f);  // the model's training range, KITTI remission
+    EXPECT_FLOAT_EQ(s.node.intensity_max, 1.0f);
+    EXPECT_DOUBLE_EQ(s.node.diagnostic_period, 1.0);
     EXPECT_TRUE(s.unknown.empty());
   }
 }
@@ -55,6 +58,8 @@ TEST(Params, EveryParameterIsRead) {
   p["tf_timeout"] = 0.25;
   p["queue_size"] = 3;
   p["diagnostic_period"] = 0.2;
+  p["intensity_min"] = -1;
+  p["intensity_max"] = 255.0;
   p["alpha0"] = 0.7;
   p["theta0"] = 4;
   p["match_size"] = 0.5;
@@ -72,6 +77,8 @@ TEST(Params, EveryParameterIsRead) {
   EXPECT_DOUBLE_EQ(s.node.tf_timeout, 0.25);
   EXPECT_EQ(s.node.queue_size, 3);
   EXPECT_DOUBLE_EQ(s.node.diagnostic_period, 0.2);
+  EXPECT_FLOAT_EQ(s.node.intensity_min, -1.0f);
+  EXPECT_FLOAT_EQ(s.node.intensity_max, 255.0f);
   EXPECT_EQ(s.unknown, std::vector<std::string>{"alhpa1"});
 
   RefinementConfig model;
@@ -103,11 +110,18 @@ TEST(Params, BadValuesNameTheParameter) {
       {"num_threads", XmlRpc::XmlRpcValue(0), "in [1, 256]"},
       {"refine", XmlRpc::XmlRpcValue(1), "true or false"},
       {"tf_timeout", XmlRpc::XmlRpcValue(0.0), "> 0"},
-      {"intensity_scale", XmlRpc::XmlRpcValue(-2.0), "> 0"},
+      {"intensity_scale", XmlRpc::XmlRpcValue(-2.0), "in [1e-09, 1e+09]"},
+      {"intensity_scale", XmlRpc::XmlRpcValue(1e300), "in [1e-09, 1e+09]"},  // beyond float
+      {"intensity_max", XmlRpc::XmlRpcValue(-0.5), "above ~intensity_min"},
+      {"intensity_min", XmlRpc::XmlRpcValue(3e38), "in [-1e+09, 1e+09]"},
       {"queue_size", XmlRpc::XmlRpcValue(0), "in [1, 1000]"},
       {"odom_frame", XmlRpc::XmlRpcValue(std::string("")), "frame id"},
       {"model", XmlRpc::XmlRpcValue(3), "expected a string"},
-      {"diagnostic_period", XmlRpc::XmlRpcValue(0), "> 0"},
+      {"diagnostic_period", XmlRpc::XmlRpcValue(0), "in [0.05, 3600]"},
+      // Issue 18: 1e-7 spun a core publishing /diagnostics; 1e10 (>= 2^31 s) made
+      // ros::WallDuration throw late in onInit and crashed the manager.
+      {"diagnostic_period", XmlRpc::XmlRpcValue(1e-7), "in [0.05, 3600]"},
+      {"diagnostic_period", XmlRpc::XmlRpcValue(1e10), "in [0.05, 3600]"},
   };
   for (const Case& c : cases) {
     XmlRpc::XmlRpcValue p;
@@ -116,6 +130,21 @@ TEST(Params, BadValuesNameTheParameter) {
     EXPECT_EQ(error.rfind(std::string("~") + c.name + ":", 0), 0u) << c.name << ": " << error;
     EXPECT_NE(error.find(c.words), std::string::npos) << c.name << ": " << error;
   }
+}
+
+TEST(Params, DiagnosticPeriodBoundsAreAccepted) {
+  for (double period : {kMinDiagnosticPeriod, kMaxDiagnosticPeriod}) {
+    XmlRpc::XmlRpcValue p;
+    p["diagnostic_period"] = period;
+    EXPECT_DOUBLE_EQ(read_settings(p, kDefaultModel).node.diagnostic_period, period);
+  }
+}
+
+TEST(Params, LeadingSlashesAreStripped) {
+  EXPECT_EQ(strip_leading_slash("/velodyne"), "velodyne");
+  EXPECT_EQ(strip_leading_slash("//a/b"), "a/b");
+  EXPECT_EQ(strip_leading_slash("velodyne"), "velodyne");
+  EXPECT_EQ(strip_leading_slash("/"), "");
 }
 
 TEST(Params, NoModelAnywhere) {
