@@ -11,12 +11,16 @@ is dropped because the machine was busy) and as fast as the node allows; `rosbag
 is exercised by the demo.launch test.
 
 Options change the stream to provoke each kind of failure: --withhold-tf (the scan's /tf is not
-sent), --malformed (the cloud claims to be big-endian), --empty (the cloud has no points),
---burst (scans faster than the node answers them: only the accounting is deterministic).
+sent), --malformed (the cloud claims to be big-endian), --huge-header (the header claims 2^40
+points over 16 bytes of data), --zero-stamp (header.stamp 0), --huge-intensity (every third point
+gets an intensity of 1e6 ... 3e38), --slash-frame (every frame_id gets a leading slash, tf1
+style), --empty (the cloud has no points), --burst (scans faster than the node answers them: only
+the accounting is deterministic).
 """
 import argparse
 import base64
 import json
+import struct
 import sys
 import time
 
@@ -85,7 +89,9 @@ class Recorder:
         self.box_types[topic] = header["type"]
         msg = BoundingBoxArray().deserialize(raw._buff)
         boxes = [{"frame": b.header.frame_id, "stamp": b.header.stamp.to_nsec(),
-                  "size": [b.dimensions.x, b.dimensions.y, b.dimensions.z], "label": b.label, "value": b.value}
+                  "size": [b.dimensions.x, b.dimensions.y, b.dimensions.z], "label": b.label, "value": b.value,
+                  "pose": [b.pose.position.x, b.pose.position.y, b.pose.position.z, b.pose.orientation.x,
+                           b.pose.orientation.y, b.pose.orientation.z, b.pose.orientation.w]}
                  for b in msg.boxes]
         self._store(msg.header.stamp, topic, {"frame": msg.header.frame_id, "boxes": boxes})
 
@@ -134,6 +140,30 @@ def watch(recorder, args):
     return 0
 
 
+HUGE_INTENSITIES = (1e6, 1e12, 1e20, 3e38)
+
+
+def with_huge_intensities(msg):
+    """Every third point's intensity (float32 at its field's offset) becomes 1e6 ... 3e38."""
+    offset = next(f.offset for f in msg.fields if f.name == "intensity")
+    data = bytearray(msg.data)
+    for k in range(0, msg.width * msg.height, 3):
+        struct.pack_into("<f", data, k * msg.point_step + offset, HUGE_INTENSITIES[(k // 3) % 4])
+    msg.data = bytes(data)
+
+
+def expected_drop(scan, args_sets):
+    """The drop reason a provoked scan must be counted under, or None (it is to be answered)."""
+    withhold, malformed, huge_header, zero_stamp = args_sets
+    if scan in withhold:
+        return "dropped: tf_timeout"
+    if scan in malformed or scan in huge_header:
+        return "dropped: malformed_cloud"
+    if scan in zero_stamp:
+        return "dropped: invalid_stamp"
+    return None
+
+
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("--bag", help="bag to play (not with --watch)")
@@ -143,6 +173,10 @@ def main():
     parser.add_argument("--withhold-tf", default="", help="scan indices whose /tf is not sent")
     parser.add_argument("--malformed", default="", help="scan indices sent as big-endian clouds")
     parser.add_argument("--empty", default="", help="scan indices sent without points")
+    parser.add_argument("--huge-header", default="", help="scan indices whose header claims 2^40 points")
+    parser.add_argument("--zero-stamp", default="", help="scan indices sent with header.stamp 0")
+    parser.add_argument("--huge-intensity", default="", help="scan indices with intensities of 1e6 ... 3e38")
+    parser.add_argument("--slash-frame", action="store_true", help="frame_id '/velodyne' for 'velodyne'")
     parser.add_argument("--scan-timeout", type=float, default=120.0)
     parser.add_argument("--connect-timeout", type=float, default=60.0)
     parser.add_argument("--burst", type=float, default=None, metavar="SECONDS",
@@ -151,6 +185,9 @@ def main():
                         help="publish nothing; wait until the diagnostics account for N scans")
     args = parser.parse_args()
     withhold, malformed, empty = indices(args.withhold_tf), indices(args.malformed), indices(args.empty)
+    huge_header, zero_stamp = indices(args.huge_header), indices(args.zero_stamp)
+    huge_intensity = indices(args.huge_intensity)
+    drop_sets = (withhold, malformed, huge_header, zero_stamp)
 
     rospy.init_node("insmos_e2e_player", disable_signals=True)
     recorder = Recorder(args.node)
@@ -181,14 +218,25 @@ def main():
                 msg.is_bigendian = True
             if scan in empty:
                 msg.width, msg.row_step, msg.data = 0, 0, b""
-            record = {"index": scan, "stamp": stamp.to_nsec(), "points": msg.width * msg.height,
-                      "withheld_tf": scan in withhold, "malformed": scan in malformed, "empty": scan in empty}
+            points = msg.width * msg.height
+            if scan in huge_header:
+                msg.width, msg.height, msg.row_step, msg.data = 1 << 20, 1 << 20, msg.point_step << 20, msg.data[:16]
+            if scan in zero_stamp:
+                msg.header.stamp = type(stamp)(0, 0)
+                stamp = msg.header.stamp
+            if scan in huge_intensity:
+                with_huge_intensities(msg)
+            if args.slash_frame:
+                msg.header.frame_id = "/" + msg.header.frame_id.lstrip("/")
+            key = expected_drop(scan, drop_sets)
+            record = {"index": scan, "stamp": stamp.to_nsec(), "points": points,
+                      "withheld_tf": scan in withhold, "malformed": scan in malformed, "empty": scan in empty,
+                      "expect_drop": key, "huge_intensity": scan in huge_intensity}
             t0 = time.monotonic()
             if args.burst is not None:
                 cloud_pub.publish(msg)  # no waiting: the node's queues decide
                 time.sleep(args.burst)
-            elif scan in withhold or scan in malformed:
-                key = "dropped: tf_timeout" if scan in withhold else "dropped: malformed_cloud"
+            elif key is not None:
                 before = recorder.count(key)
                 cloud_pub.publish(msg)
                 wait(lambda: recorder.count(key) > before, args.scan_timeout, f"scan {scan} to be counted as {key}",

@@ -12,6 +12,7 @@ import array
 import base64
 import hashlib
 import json
+import math
 import os
 import subprocess
 import sys
@@ -66,7 +67,7 @@ def count(result: dict, key: str) -> int:
 
 def report(result: dict) -> str:
     d = result["diagnostics"]
-    waits = sorted(s["wait_s"] for s in result["scans"] if not (s["withheld_tf"] or s["malformed"]))
+    waits = sorted(s["wait_s"] for s in result["scans"] if not s["expect_drop"])
     median = waits[len(waits) // 2] if waits else float("nan")
     return (f"{len(result['scans'])} scans in {result['elapsed_s']:.1f} s, median answer {median * 1000:.0f} ms; "
             f"node: core {d.get('latency core total since start (ms, mean/max)')} ms, "
@@ -77,7 +78,7 @@ def check_answers(result: dict, frame="velodyne") -> None:
     """Every answered scan: the clouds split the input, boxes are well formed, markers clear first."""
     assert not result["unexpected_answers"], "outputs for scans that were dropped"
     for scan in result["scans"]:
-        if scan["withheld_tf"] or scan["malformed"]:
+        if scan["expect_drop"]:
             assert scan["answer"] is None, f"dropped scan {scan['index']} was answered"
             continue
         answer = scan["answer"]
@@ -93,6 +94,7 @@ def check_answers(result: dict, frame="velodyne") -> None:
             assert answer[topic]["frame"] == frame
             for box in answer[topic]["boxes"]:
                 assert box["frame"] == frame and box["stamp"] == scan["stamp"]
+                assert all(math.isfinite(v) for v in box["size"] + box["pose"] + [box["value"]]), box
                 assert all(size > 0 for size in box["size"]), box
                 assert box["label"] in (0, 1, 2)
         assert len(answer["boxes"]["boxes"]) == len(answer["moving_boxes"]["boxes"]) + len(answer["static_boxes"]["boxes"])
