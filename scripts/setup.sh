@@ -39,6 +39,8 @@ apt_packages=(
   python3-colcon-test-result cmake g++ make
   # the C++ core
   libeigen3-dev nlohmann-json3-dev libgtest-dev
+  # scripts/fuzz.sh: clang with libFuzzer and the sanitizer runtimes (-fsanitize=fuzzer,address,undefined)
+  clang libclang-rt-14-dev
   # the Python venv
   python3-venv python3-pip
 )
