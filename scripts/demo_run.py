@@ -200,8 +200,10 @@ def main() -> int:
         wait_for(lambda: subscribed(env["ROS_MASTER_URI"], "/points"), 120, "the nodelet to load the model", node,
                  out / "logs" / "insmos.log")
         print(f"playing {len(seq)} scans at rate {args.rate} through the nodelet (logs: {out / 'logs'})", flush=True)
-        player = procs.start("rosbag_play", ["rosbag", "play", "--clock", "-r", str(args.rate), str(Path(args.bag).resolve()),
-                                             "--topics", "/points", "/tf"])
+        # --wait-for-subscribers: the nodelet has subscribed, but rosbag play's publishers are new; without
+        # waiting for their connections the first scan is published to nobody (40 in the bag, 39 received).
+        player = procs.start("rosbag_play", ["rosbag", "play", "--clock", "--wait-for-subscribers", "-r", str(args.rate),
+                                             str(Path(args.bag).resolve()), "--topics", "/points", "/tf"])
         wait_for(lambda: player.poll() is not None, args.timeout, "the bag to finish", node, out / "logs" / "insmos.log")
         # the player is done: the last scans are still being computed
         wait_for(lambda: len(rec.labels) >= len(seq) or settled(rec, len(seq)), 120, "the last answers", node,
