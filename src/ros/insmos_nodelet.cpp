@@ -92,7 +92,7 @@ void InsMOSNodelet::onInit() {
   // started so far stopped: the manager (nodelet::Loader) then unloads this nodelet alone and the
   // others in the manager go on. Anything else (or a half-built nodelet) would take them down.
   try {
-    init();
+    start();
   } catch (const std::exception& e) {
     NODELET_FATAL("not started: %s", e.what());
     shut_down();
@@ -104,7 +104,7 @@ void InsMOSNodelet::onInit() {
   }
 }
 
-void InsMOSNodelet::init() {
+void InsMOSNodelet::start() {
   // Parameters: the whole private namespace at once, translated and checked in one place.
   XmlRpc::XmlRpcValue params;
   getPrivateNodeHandle().getParam(getPrivateNodeHandle().getNamespace(), params);
@@ -122,7 +122,7 @@ void InsMOSNodelet::init() {
   start_ros_io();
 }
 
-// After a failed init: stops what was started, users of a part before the part (the tf filter
+// After a failed start: stops what was started, users of a part before the part (the tf filter
 // before the buffer, the timers before what they call, the processing thread first).
 void InsMOSNodelet::shut_down() {
   {

@@ -61,7 +61,7 @@ class InsMOSNodelet : public nodelet::Nodelet {
   };
 
   void onInit() override;
-  void init();
+  void start();
   void shut_down();
   void load_model();
   void start_reconfigure();
