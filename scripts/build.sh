@@ -10,6 +10,9 @@
 # Options (both modes):
 #   --debug | --relwithdebinfo        build type (default Release; env INSMOS_BUILD_TYPE)
 #   --native                          -DINSMOS_NATIVE=ON (-march=native; not portable)
+#   --sanitize                        colcon mode only: AddressSanitizer + UndefinedBehaviorSanitizer
+#                                     (any finding aborts), RelWithDebInfo, into build-asan/
+#                                     install-asan/ (scripts/test.sh --sanitize runs the tests on it)
 #   -DNAME=VALUE                      passed to CMake as is (e.g. -DINSMOS_OPENMP=ON)
 # Env: INSMOS_JOBS (parallel compile jobs, default: all cores).
 #
@@ -25,6 +28,7 @@ repo=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$repo"
 
 mode=colcon
+sanitize=0
 build_type=${INSMOS_BUILD_TYPE:-Release}
 jobs=${INSMOS_JOBS:-$(nproc)}
 cmake_args=()
@@ -34,8 +38,9 @@ for arg in "$@"; do
     --debug) build_type=Debug ;;
     --relwithdebinfo) build_type=RelWithDebInfo ;;
     --native) cmake_args+=(-DINSMOS_NATIVE=ON) ;;
+    --sanitize) sanitize=1 ;;
     -D*) cmake_args+=("$arg") ;;
-    -h | --help) sed -n '2,19p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+    -h | --help) sed -n '2,20p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
     *) echo "build.sh: unknown argument '$arg' (see --help)" >&2; exit 2 ;;
   esac
 done
@@ -52,15 +57,23 @@ if [ "$mode" = core ]; then
   exit 0
 fi
 
+bases=(--build-base build --install-base install)
+if [ "$sanitize" = 1 ]; then
+  bases=(--build-base build-asan --install-base install-asan)
+  build_type=RelWithDebInfo
+  flags="-fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer"
+  cmake_args+=("-DCMAKE_CXX_FLAGS=$flags" "-DCMAKE_EXE_LINKER_FLAGS=-fsanitize=address,undefined"
+               "-DCMAKE_SHARED_LINKER_FLAGS=-fsanitize=address,undefined")
+fi
+
 # colcon finds the one package at the repository root and does not descend below it (so
 # training/, build-core/ and its own build/ install/ log/ are never taken for packages).
 # console_cohesion+ prints each package's whole output when it finishes, errors included.
 MAKEFLAGS="-j$jobs" colcon --log-base log build \
   --base-paths . \
-  --build-base build \
-  --install-base install \
+  "${bases[@]}" \
   --event-handlers console_cohesion+ \
   --cmake-args -DCMAKE_BUILD_TYPE="$build_type" -DPYTHON_EXECUTABLE=/usr/bin/python3 \
   "${cmake_args[@]}"
 
-echo "INSMOS_SETUP=$repo/install/setup.sh"
+echo "INSMOS_SETUP=$repo/${bases[3]}/setup.sh"

@@ -31,6 +31,13 @@ def ros_env() -> dict:
     env = dict(item.split("=", 1) for item in out.decode().split("\0") if "=" in item)
     for name in ("PYENV_VERSION", "ROS_MASTER_URI", "ROS_HOME", "ROS_LOG_DIR"):
         env.pop(name, None)
+    # scripts/test.sh --sanitize: the ROS processes (not this one, which runs torch) get the ASan
+    # runtime preloaded, since /usr/lib/nodelet/nodelet itself is not instrumented.
+    for name in ("ASAN_OPTIONS", "UBSAN_OPTIONS", "LSAN_OPTIONS"):
+        if name in os.environ:
+            env[name] = os.environ[name]
+    if os.environ.get("INSMOS_E2E_LD_PRELOAD"):
+        env["LD_PRELOAD"] = os.environ["INSMOS_E2E_LD_PRELOAD"]
     return env
 
 

@@ -48,7 +48,11 @@ sensor_msgs::PointCloud2 make_cloud(const std::vector<FieldSpec>& fields, std::u
       std::uint8_t* p = cloud.data.data() + r * cloud.row_step + c * point_step;
       for (const FieldSpec& f : fields) {
         const double value = f.name == "x" ? k : f.name == "y" ? 10 + k : f.name == "z" ? -k : 100 + k;
-        auto put = [&](auto v) { std::memcpy(p + f.offset, &v, sizeof v); };
+        // A field reaching beyond point_step (a malformed layout under test) is left unwritten:
+        // writing it would overrun the last point (ASan found this).
+        auto put = [&](auto v) {
+          if (f.offset + sizeof v <= point_step) std::memcpy(p + f.offset, &v, sizeof v);
+        };
         switch (f.datatype) {
           case PointField::INT8: put(static_cast<std::int8_t>(value)); break;
           case PointField::UINT8: put(static_cast<std::uint8_t>(value)); break;
