@@ -29,7 +29,8 @@ set(SANITIZE -fsanitize=address,undefined -fno-sanitize-recover=all -fno-omit-fr
 add_compile_options(${SANITIZE})
 add_link_options(-fsanitize=address,undefined)
 
-file(GLOB CORE_SOURCES CONFIGURE_DEPENDS ${ROOT}/src/core/*.cpp)
+# Recursive: the core may grow subfolders (src/core/nn/).
+file(GLOB_RECURSE CORE_SOURCES CONFIGURE_DEPENDS ${ROOT}/src/core/*.cpp)
 add_library(insmos_core_fuzz STATIC ${CORE_SOURCES})
 target_compile_options(insmos_core_fuzz PRIVATE -fsanitize=fuzzer-no-link)
 target_include_directories(insmos_core_fuzz PUBLIC ${ROOT}/include)
