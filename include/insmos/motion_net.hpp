@@ -3,6 +3,7 @@
 #pragma once
 
 #include <array>
+#include <optional>
 #include <vector>
 
 #include "insmos/network.hpp"  // NetworkTrace
@@ -19,15 +20,30 @@ constexpr float kMotionInputFeature = 0.5f;
 /// The MotionNet input: the unique 4D sites (V × 4, x, y, z, t) with the constant feature.
 SparseTensor window_tensor(CoordinateManager& manager, std::vector<int32_t> coords4d);
 
+/// How many past scans each tensor of MotionNet's U-Net must cover so that its output covers
+/// `depth` past scans (t >= −depth), as motion_net.plan_depths in Python: level[i] the encoder
+/// level i (stem, down.0–2), up[i] up.i's block output, up_in[i] up.i's input. No depth: all.
+struct PruningPlan {
+  std::array<std::optional<int32_t>, 4> level;
+  std::array<std::optional<int32_t>, 3> up, up_in;
+};
+PruningPlan plan_depths(std::optional<int32_t> depth, int stem_reach, int block_reach);
+
+/// How many scans before (and after) a site a submanifold conv with this kernel reads.
+inline int temporal_reach(const Kernel& k) { return (k.size[3] - 1) / 2; }
+
 class MotionNet {
  public:
   /// Reads motion_net.* from the model, BatchNorm folded (eps bn_eps.motion_net).
   explicit MotionNet(const Model& model);
 
-  /// The 3 logits (unlabeled, static, moving) per stride-1 site of x. Records motion_net.stem,
-  /// motion_net.down.{0,1,2}, motion_net.up.{0,1,2} and motion_net.out in `trace`, and their
-  /// times in `marks` (building each level's sets and kernel maps apart: NAME.maps).
-  SparseTensor forward(const SparseTensor& x, NetworkTrace* trace = nullptr, StageMarks* marks = nullptr) const;
+  /// The 3 logits (unlabeled, static, moving) per stride-1 site of x with t >= −depth (every
+  /// site without a depth). Exact pruning: each layer is computed only on the time slice its
+  /// consumers read (motion_net.py's module doc), so the logits equal the unpruned pass's.
+  /// Records motion_net.stem, motion_net.down.{0,1,2}, motion_net.up.{0,1,2} and motion_net.out
+  /// in `trace`, and their times in `marks` (building each level's sets and maps apart: NAME.maps).
+  SparseTensor forward(const SparseTensor& x, std::optional<int32_t> depth = std::nullopt,
+                       NetworkTrace* trace = nullptr, StageMarks* marks = nullptr) const;
 
  private:
   struct Block {

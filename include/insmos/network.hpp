@@ -103,6 +103,10 @@ class Network {
   /// From an already quantised input (the parity tests feed the Python side's).
   NetworkOutput forward(const NetworkInput& input, NetworkTrace* trace = nullptr);
 
+  /// On (the default): MotionNet computes only the current scan's sites and what they depend on
+  /// (exact pruning, motion_net.hpp); off: every site of the window (for checks and benchmarks).
+  void set_pruning(bool on);
+
  private:
   struct Impl;
   std::unique_ptr<Impl> impl_;

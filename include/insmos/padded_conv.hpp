@@ -29,6 +29,9 @@ FeatureMatrix apply_padded(const KernelMap& map, const FeatureMatrix& in, const 
                            ThreadPool* pool);
 
 SparseTensor subm_conv(const SparseTensor& x, const Kernel& kernel, const PaddedConv& w, const Epilogue& epi = {});
+/// On `out_set` only, a time slice of x's set (sparse_conv.hpp).
+SparseTensor subm_conv(const SparseTensor& x, int out_set, const Kernel& kernel, const PaddedConv& w,
+                       const Epilogue& epi = {});
 SparseTensor strided_conv(const SparseTensor& x, const Kernel& kernel, const Vec4i& factor, const PaddedConv& w,
                           const Epilogue& epi = {});
 SparseTensor transposed_conv(const SparseTensor& x, int target_set, const Kernel& kernel, const PaddedConv& w,
@@ -37,5 +40,8 @@ SparseTensor linear(const SparseTensor& x, const PaddedConv& w, const Epilogue& 
 /// relu(conv2(relu(conv1(x))) + shortcut(x)), shortcut = identity when null.
 SparseTensor basic_block(const SparseTensor& x, const Kernel& kernel, const PaddedConv& conv1, const PaddedConv& conv2,
                          const PaddedConv* shortcut = nullptr);
+/// The block computed on `sets` only (sparse_conv.hpp).
+SparseTensor basic_block(const SparseTensor& x, const BlockSets& sets, const Kernel& kernel, const PaddedConv& conv1,
+                         const PaddedConv& conv2, const PaddedConv* shortcut = nullptr);
 
 }  // namespace insmos

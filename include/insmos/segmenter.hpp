@@ -48,6 +48,8 @@ struct SegmenterConfig {
   std::string model_path;                 // NAME.json; NAME.safetensors beside it
   int num_threads = 2;                    // results do not depend on it; < 1: all cores
   bool refine = true;                     // run the instance-based refinement
+  bool prune = true;                      // MotionNet computes only what the current scan's labels
+                                          // need (exact: the same labels; false: the whole window)
   std::optional<int> n_scans;             // override the model's window length
   std::optional<RefinementConfig> refinement;  // override the model's thresholds
 };

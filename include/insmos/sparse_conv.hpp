@@ -71,6 +71,10 @@ FeatureMatrix linear(const FeatureMatrix& in, const ConvWeight& w, const Epilogu
 // ---------------------------------------------------------------- layers (the manager's pool)
 /// Submanifold convolution: output sites = input sites (dilation = the tensor stride).
 SparseTensor subm_conv(const SparseTensor& x, const Kernel& kernel, const ConvWeight& w, const Epilogue& epi = {});
+/// The same convolution computed on `out_set` only, a time slice of x's set: exactly the rows
+/// of the full output that the slice holds (CoordinateManager::time_slice).
+SparseTensor subm_conv(const SparseTensor& x, int out_set, const Kernel& kernel, const ConvWeight& w,
+                       const Epilogue& epi = {});
 /// Strided convolution by `factor`: new coarser sites (CoordinateManager::strided_set).
 SparseTensor strided_conv(const SparseTensor& x, const Kernel& kernel, const Vec4i& factor, const ConvWeight& w,
                           const Epilogue& epi = {});
@@ -82,6 +86,23 @@ SparseTensor linear(const SparseTensor& x, const ConvWeight& w, const Epilogue& 
 /// BasicBlock: relu(conv2(relu(conv1(x))) + shortcut(x)); shortcut = identity when null (then
 /// c_in must equal c_out), else a 1×1 convolution (no ReLU). Both convs share one kernel map.
 SparseTensor basic_block(const SparseTensor& x, const Kernel& kernel, const ConvWeight& conv1,
+                         const ConvWeight& conv2, const ConvWeight* shortcut = nullptr);
+
+/// Where a pruned BasicBlock computes: conv1 on `mid`, conv2 and the shortcut on `out`, time
+/// slices of the input's set with out ⊆ mid (−1: the input's set).
+struct BlockSets {
+  int mid = -1, out = -1;
+};
+/// The resolved sets of a block on x (−1 replaced, checked to be nested slices) and its two maps:
+/// conv1 from x's set onto mid, conv2 from mid onto out. Throws std::invalid_argument otherwise.
+struct BlockMaps {
+  int mid = -1, out = -1;
+  const KernelMap* conv1 = nullptr;
+  const KernelMap* conv2 = nullptr;
+};
+BlockMaps block_maps(const SparseTensor& x, const BlockSets& sets, const Kernel& kernel);
+/// The BasicBlock computed on `sets` only: exactly the rows of the full block's output on sets.out.
+SparseTensor basic_block(const SparseTensor& x, const BlockSets& sets, const Kernel& kernel, const ConvWeight& conv1,
                          const ConvWeight& conv2, const ConvWeight* shortcut = nullptr);
 
 /// Column-wise concatenation of feature matrices with the same number of rows.

@@ -161,6 +161,12 @@ struct CoordinateSet {
   // (same y, z, t), at positions [row_begin[r], row_begin[r + 1]).
   std::vector<uint64_t> row_keys;
   std::vector<int32_t> row_begin;
+  // A time slice (CoordinateManager::time_slice) holds the sites of set `root` whose time (the
+  // last coordinate of a 4D set) is >= *t_min, in root's row order; any other set is its own root
+  // (root −1, no t_min). Time is the keys' most significant field, so a slice's positions are a
+  // suffix of its root's (and of any larger slice's) positions.
+  int root = -1;
+  std::optional<int32_t> t_min;
 
   int64_t size() const { return dim ? static_cast<int64_t>(coords.size()) / dim : 0; }
   const int32_t* site(int64_t row) const { return coords.data() + row * dim; }
@@ -256,6 +262,17 @@ class CoordinateManager {
   /// of kernel_map(out_id, in_id, kernel, stride of out_id), from which it is derived.
   const KernelMap& transposed_map(int in_id, int out_id, const Kernel& kernel);
 
+  /// The sites of 4D set `id` with time >= t_min, in its row order (exact pruning: the layers
+  /// whose outputs only recent scans need, motion_net.hpp). Canonical: a slice of a slice is a
+  /// slice of their root, one that keeps every site is the set itself, and each (root, t_min) is
+  /// made once, so equal site sets share an id and their kernel maps. No t_min: `id` itself.
+  int time_slice(int id, std::optional<int32_t> t_min);
+  /// The rows of set `set_id` that hold the sites of `sub_id`, a time slice of it (every row when
+  /// they are the same set). Throws std::invalid_argument when sub_id is no slice of set_id.
+  std::vector<int32_t> rows_within(int sub_id, int set_id) const;
+  /// True when set sub_id is set_id or a time slice of it.
+  bool slice_of(int sub_id, int set_id) const;
+
   size_t num_maps() const { return maps_.size(); }
   /// Drops every set and map.
   void clear();
@@ -269,6 +286,11 @@ class CoordinateManager {
   std::vector<std::unique_ptr<CoordinateSet>> sets_;
   std::map<MapKey, std::unique_ptr<KernelMap>> maps_;
   std::map<StridedKey, int> strided_;
+  std::map<std::pair<int, int32_t>, int> slices_;  // (root, t_min) -> slice
+  int root_of(int id) const;
+  /// A cached forward map between supersets of in_id and out_id (same roots, kernel, dilation),
+  /// the smallest, from which their map can be cut (cut_map); null when there is none.
+  const KernelMap* superset_map(int in_id, int out_id, const Kernel& kernel, const Vec4i& dilation) const;
 };
 
 // ---------------------------------------------------------------- the sparse tensor
@@ -294,6 +316,11 @@ struct SparseTensor {
   /// Same sites, new features.
   SparseTensor replace(FeatureMatrix f) const { return SparseTensor(manager, set_id, std::move(f)); }
 };
+
+/// The features of x on `set_id`, a time slice of x's set (a copy of x when it is x's set).
+SparseTensor restrict_to(const SparseTensor& x, int set_id);
+/// x on its sites with time >= t_min (CoordinateManager::time_slice).
+SparseTensor time_slice(const SparseTensor& x, std::optional<int32_t> t_min);
 
 // ---------------------------------------------------------------- points <-> voxels
 struct Voxelization {

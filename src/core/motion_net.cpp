@@ -37,47 +37,103 @@ MotionNet::MotionNet(const Model& model) {
   out_ = pad_conv(model.sparse_linear("motion_net.out"));
 }
 
-SparseTensor MotionNet::forward(const SparseTensor& x, NetworkTrace* trace, StageMarks* marks) const {
+PruningPlan plan_depths(std::optional<int32_t> depth, int stem_reach, int block_reach) {
+  (void)stem_reach;  // the stem's input is sliced by the caller; the plan covers the U-Net
+  PruningPlan plan;
+  if (!depth) return plan;
+  const int32_t grow = 2 * block_reach;  // a BasicBlock: two convs of reach r
+  std::array<int32_t, 3> up{0, 0, *depth};
+  for (int i = 1; i >= 0; --i) up[i] = up[i + 1] + grow;
+  std::array<int32_t, 4> level{0, 0, 0, up[0] + grow};
+  for (int i = 2; i >= 0; --i) level[i] = std::max(up[2 - i] + grow, level[i + 1] + grow);
+  for (int i = 0; i < 3; ++i) {
+    plan.up[i] = up[i];
+    plan.up_in[i] = up[i] + grow;
+  }
+  for (int i = 0; i < 4; ++i) plan.level[i] = level[i];
+  return plan;
+}
+
+namespace {
+std::optional<int32_t> t_min_of(std::optional<int32_t> depth) {
+  if (!depth) return std::nullopt;
+  return -*depth;
+}
+std::optional<int32_t> deeper(std::optional<int32_t> depth, int32_t by) {
+  if (!depth) return std::nullopt;
+  return *depth + by;
+}
+}  // namespace
+
+SparseTensor MotionNet::forward(const SparseTensor& x_full, std::optional<int32_t> depth, NetworkTrace* trace,
+                                StageMarks* marks) const {
   const Epilogue relu{true, nullptr};
   const bool times = marks && marks->active();
   auto mark = [&](const std::string& name) {
     if (times) marks->mark(name);
   };
+  CoordinateManager& m = *x_full.manager;
+  const int reach = temporal_reach(block_kernel_);
+  const PruningPlan plan = plan_depths(depth, temporal_reach(stem_kernel_), reach);
+  auto slice = [&](int id, std::optional<int32_t> d) { return m.time_slice(id, t_min_of(d)); };
+  auto block_sets = [&](int in_id, std::optional<int32_t> d) {
+    return BlockSets{slice(in_id, deeper(d, reach)), slice(in_id, d)};
+  };
+  // t on the slice covering depth d: t itself when nothing is cut (no copy), else `storage`
+  auto sliced = [&](const SparseTensor& t, std::optional<int32_t> d, SparseTensor& storage) -> const SparseTensor& {
+    const int id = slice(t.set_id, d);
+    if (id == t.set_id) return t;
+    storage = restrict_to(t, id);
+    return storage;
+  };
+  SparseTensor x_storage;
+  const SparseTensor& x = sliced(x_full, deeper(plan.level[0], temporal_reach(stem_kernel_)), x_storage);
+  const int stem_out = slice(x.set_id, plan.level[0]);
   std::array<SparseTensor, 4> levels;
   if (times) {
-    x.manager->submanifold_map(x.set_id, stem_kernel_);
+    m.kernel_map(x.set_id, stem_out, stem_kernel_, x.stride());
     mark("motion_net.stem.maps");
   }
-  levels[0] = subm_conv(x, stem_kernel_, stem_, relu);
+  levels[0] = subm_conv(x, stem_out, stem_kernel_, stem_, relu);
   mark("motion_net.stem");
   if (trace) trace->add_sparse("motion_net.stem", levels[0]);
   for (size_t i = 0; i < 3; ++i) {
     const Block& b = down_[i];
+    const std::optional<int32_t> d = plan.level[i + 1];
+    // The k_t = 1 strided conv keeps each site's time: it needs its input only where the block does.
+    SparseTensor in_storage;
+    const SparseTensor& in = sliced(levels[i], deeper(d, 2 * reach), in_storage);
+    const int id = m.strided_set(in.set_id, down_kernel_, kDownStride);
+    const BlockSets sets = block_sets(id, d);
     if (times) {  // build the sets and maps first, to time them apart from the convolutions
-      CoordinateManager& m = *x.manager;
-      const int id = m.strided_set(levels[i].set_id, down_kernel_, kDownStride);
-      m.submanifold_map(id, block_kernel_);
+      m.kernel_map(id, sets.mid, block_kernel_, m.set(id).stride);
+      m.kernel_map(sets.mid, sets.out, block_kernel_, m.set(id).stride);
       mark("motion_net.down." + std::to_string(i) + ".maps");
     }
-    SparseTensor d = strided_conv(levels[i], down_kernel_, kDownStride, b.conv, relu);
-    levels[i + 1] = basic_block(d, block_kernel_, b.conv1, b.conv2, b.has_shortcut ? &b.shortcut : nullptr);
+    SparseTensor dn = strided_conv(in, down_kernel_, kDownStride, b.conv, relu);
+    levels[i + 1] = basic_block(dn, sets, block_kernel_, b.conv1, b.conv2, b.has_shortcut ? &b.shortcut : nullptr);
     mark("motion_net.down." + std::to_string(i));
     if (trace) trace->add_sparse("motion_net.down." + std::to_string(i), levels[i + 1]);
   }
   SparseTensor y = std::move(levels[3]);
   for (size_t i = 0; i < 3; ++i) {
     const Block& b = up_[i];
-    const SparseTensor& skip = levels[2 - i];
+    SparseTensor skip_storage, y_storage;
+    const SparseTensor& skip = sliced(levels[2 - i], plan.up_in[i], skip_storage);
+    const SparseTensor& y_in = sliced(y, plan.up_in[i], y_storage);
+    const BlockSets sets = block_sets(skip.set_id, plan.up[i]);
     if (times) {
-      x.manager->transposed_map(y.set_id, skip.set_id, down_kernel_);
-      x.manager->submanifold_map(skip.set_id, block_kernel_);
+      m.transposed_map(y_in.set_id, skip.set_id, down_kernel_);
+      m.kernel_map(skip.set_id, sets.mid, block_kernel_, skip.stride());
+      m.kernel_map(sets.mid, sets.out, block_kernel_, skip.stride());
       mark("motion_net.up." + std::to_string(i) + ".maps");
     }
-    SparseTensor u = transposed_conv(y, skip.set_id, down_kernel_, b.conv, relu);
+    SparseTensor u = transposed_conv(y_in, skip.set_id, down_kernel_, b.conv, relu);
     SparseTensor c = concat({&u, &skip});
     u = SparseTensor();
-    y = basic_block(c, block_kernel_, b.conv1, b.conv2, b.has_shortcut ? &b.shortcut : nullptr);
     levels[2 - i].feats = FeatureMatrix();  // the skip is no longer needed
+    skip_storage.feats = FeatureMatrix();
+    y = basic_block(c, sets, block_kernel_, b.conv1, b.conv2, b.has_shortcut ? &b.shortcut : nullptr);
     mark("motion_net.up." + std::to_string(i));
     if (trace) trace->add_sparse("motion_net.up." + std::to_string(i), y);
   }

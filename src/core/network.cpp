@@ -157,10 +157,21 @@ NetworkInput make_network_input(const Window& window, double voxel_size, ThreadP
 }
 
 // ---------------------------------------------------------------- the network
+namespace {
+/// For every row of set `set_id`: its row in `slice_id` (a time slice of it), −1 where cut.
+std::vector<int32_t> row_in_slice(const CoordinateManager& m, int slice_id, int set_id) {
+  std::vector<int32_t> out(static_cast<size_t>(m.set(set_id).size()), -1);
+  const std::vector<int32_t> rows = m.rows_within(slice_id, set_id);
+  for (size_t k = 0; k < rows.size(); ++k) out[static_cast<size_t>(rows[k])] = static_cast<int32_t>(k);
+  return out;
+}
+}  // namespace
+
 struct Network::Impl {
   ThreadPool* pool;
   double motion_voxel;
   MotionNet motion_net;
+  bool prune = true;
   std::optional<Detector> detector;
   std::optional<Fusion> fusion;
 
@@ -188,12 +199,14 @@ struct Network::Impl {
       CoordinateManager m4(pool);
       const SparseTensor x = window_tensor(m4, in.coords4d);
       marks.mark("motion_net.input");
-      const SparseTensor logits = motion_net.forward(x, trace, &marks);
-      const int64_t sites = logits.size();
+      // Depth 0: only the current scan's sites are computed (exact pruning, motion_net.hpp).
+      const SparseTensor logits = motion_net.forward(x, prune ? std::optional<int32_t>(0) : std::nullopt, trace, &marks);
+      const std::vector<int32_t> slice_row = row_in_slice(m4, logits.set_id, x.set_id);
       for (int64_t i = 0; i < n; ++i) {
         const int32_t s = in.point_site4d[static_cast<size_t>(i)];
-        if (s < 0 || s >= sites) throw std::out_of_range("Network::forward: point_site4d out of range");
-        out.motion_logits.row(i) = logits.feats.row(s);
+        const int32_t r = s >= 0 && s < x.size() ? slice_row[static_cast<size_t>(s)] : -1;
+        if (r < 0) throw std::out_of_range("Network::forward: point_site4d out of range");
+        out.motion_logits.row(i) = logits.feats.row(r);
       }
     }  // the 4D sets and maps are freed here
     marks.mark("motion_net.gather+free");
@@ -253,5 +266,7 @@ NetworkOutput Network::forward(const Window& window, NetworkTrace* trace) {
 }
 
 NetworkOutput Network::forward(const NetworkInput& input, NetworkTrace* trace) { return impl_->forward(input, trace); }
+
+void Network::set_pruning(bool on) { impl_->prune = on; }
 
 }  // namespace insmos

@@ -66,6 +66,14 @@ SparseTensor subm_conv(const SparseTensor& x, const Kernel& kernel, const Padded
   return x.replace(apply_padded(m.submanifold_map(x.set_id, kernel), x.feats, w, epi, m.pool()));
 }
 
+SparseTensor subm_conv(const SparseTensor& x, int out_set, const Kernel& kernel, const PaddedConv& w,
+                       const Epilogue& epi) {
+  if (!w.padded()) return subm_conv(x, out_set, kernel, w.w, epi);
+  CoordinateManager& m = manager_of(x);
+  const KernelMap& map = m.kernel_map(x.set_id, out_set, kernel, m.set(x.set_id).stride);
+  return SparseTensor(&m, out_set, apply_padded(map, x.feats, w, epi, m.pool()));
+}
+
 SparseTensor strided_conv(const SparseTensor& x, const Kernel& kernel, const Vec4i& factor, const PaddedConv& w,
                           const Epilogue& epi) {
   if (!w.padded()) return strided_conv(x, kernel, factor, w.w, epi);
@@ -97,28 +105,38 @@ SparseTensor linear(const SparseTensor& x, const PaddedConv& w, const Epilogue& 
 
 SparseTensor basic_block(const SparseTensor& x, const Kernel& kernel, const PaddedConv& conv1, const PaddedConv& conv2,
                          const PaddedConv* shortcut) {
+  return basic_block(x, BlockSets{}, kernel, conv1, conv2, shortcut);
+}
+
+SparseTensor basic_block(const SparseTensor& x, const BlockSets& sets, const Kernel& kernel, const PaddedConv& conv1,
+                         const PaddedConv& conv2, const PaddedConv* shortcut) {
   if (!conv1.padded() && !conv2.padded() && (!shortcut || !shortcut->padded()))
-    return basic_block(x, kernel, conv1.w, conv2.w, shortcut ? &shortcut->w : nullptr);
+    return basic_block(x, sets, kernel, conv1.w, conv2.w, shortcut ? &shortcut->w : nullptr);
   CoordinateManager& m = manager_of(x);
   if (!shortcut && conv2.c_out != x.channels())
     throw std::invalid_argument("basic_block without a shortcut conv needs c_in == c_out");
-  const KernelMap& map = m.submanifold_map(x.set_id, kernel);
+  const BlockMaps maps = block_maps(x, sets, kernel);
+  const KernelMap &map1 = *maps.conv1, &map2 = *maps.conv2;
+  const int out_id = maps.out;
   ThreadPool* pool = m.pool();
-  const FeatureMatrix h = apply_padded(map, x.feats, conv1, Epilogue{true, nullptr}, pool);
+  const FeatureMatrix h = apply_padded(map1, x.feats, conv1, Epilogue{true, nullptr}, pool);
+  SparseTensor sliced;
+  const SparseTensor& x_out = out_id == x.set_id ? x : (sliced = restrict_to(x, out_id));
   // the residual goes in padded to conv2's width: the shortcut's padded output is that already
   FeatureMatrix skip;
   if (shortcut) {
     if (shortcut->w.c_out == conv2.w.c_out) {
-      skip = linear(x.feats, shortcut->w, Epilogue{}, pool);
+      skip = linear(x_out.feats, shortcut->w, Epilogue{}, pool);
     } else {
-      skip = padded_residual(left_columns(linear(x.feats, shortcut->w, Epilogue{}, pool), shortcut->c_out), conv2.w.c_out);
+      skip = padded_residual(left_columns(linear(x_out.feats, shortcut->w, Epilogue{}, pool), shortcut->c_out),
+                             conv2.w.c_out);
     }
   } else {
-    skip = conv2.padded() ? padded_residual(x.feats, conv2.w.c_out) : x.feats;
+    skip = conv2.padded() ? padded_residual(x_out.feats, conv2.w.c_out) : x_out.feats;
   }
   Epilogue e{true, &skip};
-  FeatureMatrix out = apply_kernel_map(map, h, conv2.w, e, pool);
-  return x.replace(conv2.padded() ? left_columns(out, conv2.c_out) : std::move(out));
+  FeatureMatrix out = apply_kernel_map(map2, h, conv2.w, e, pool);
+  return SparseTensor(&m, out_id, conv2.padded() ? left_columns(out, conv2.c_out) : std::move(out));
 }
 
 }  // namespace insmos

@@ -46,7 +46,9 @@ struct Segmenter::Impl {
         network(model, &pool),
         window(checked_n_scans(c.n_scans.value_or(model.info().n_scans)), model.info().delta_t,
                model.info().max_range),
-        refiner(c.refinement.value_or(model.info().refinement)) {}
+        refiner(c.refinement.value_or(model.info().refinement)) {
+    network.set_pruning(c.prune);
+  }
 };
 
 Segmenter::Segmenter(const SegmenterConfig& config) : impl_(std::make_unique<Impl>(config)) {}

@@ -466,6 +466,15 @@ SparseTensor subm_conv(const SparseTensor& x, const Kernel& kernel, const ConvWe
   return y;
 }
 
+SparseTensor subm_conv(const SparseTensor& x, int out_set, const Kernel& kernel, const ConvWeight& w,
+                       const Epilogue& epi) {
+  CoordinateManager& m = manager_of(x);
+  const KernelMap& map = m.kernel_map(x.set_id, out_set, kernel, m.set(x.set_id).stride);
+  SparseTensor y(&m, out_set, FeatureMatrix());
+  apply_kernel_map(map, x.feats, w, epi, y.feats, m.pool());
+  return y;
+}
+
 SparseTensor strided_conv(const SparseTensor& x, const Kernel& kernel, const Vec4i& factor, const ConvWeight& w,
                           const Epilogue& epi) {
   CoordinateManager& m = manager_of(x);
@@ -490,28 +499,52 @@ SparseTensor linear(const SparseTensor& x, const ConvWeight& w, const Epilogue& 
   return x.replace(linear(x.feats, w, epi, m.pool()));
 }
 
+BlockMaps block_maps(const SparseTensor& x, const BlockSets& sets, const Kernel& kernel) {
+  CoordinateManager& m = manager_of(x);
+  BlockMaps b;
+  b.mid = sets.mid < 0 ? x.set_id : sets.mid;
+  b.out = sets.out < 0 ? b.mid : sets.out;
+  if (!m.slice_of(b.mid, x.set_id) || !m.slice_of(b.out, b.mid))
+    throw std::invalid_argument("basic_block: its sets must be time slices, out of mid of the input's");
+  const Vec4i& stride = m.set(x.set_id).stride;
+  b.conv1 = &m.kernel_map(x.set_id, b.mid, kernel, stride);
+  b.conv2 = &m.kernel_map(b.mid, b.out, kernel, stride);
+  return b;
+}
+
 SparseTensor basic_block(const SparseTensor& x, const Kernel& kernel, const ConvWeight& conv1, const ConvWeight& conv2,
                          const ConvWeight* shortcut) {
+  return basic_block(x, BlockSets{}, kernel, conv1, conv2, shortcut);
+}
+
+SparseTensor basic_block(const SparseTensor& x, const BlockSets& sets, const Kernel& kernel, const ConvWeight& conv1,
+                         const ConvWeight& conv2, const ConvWeight* shortcut) {
   CoordinateManager& m = manager_of(x);
   if (!shortcut && conv2.c_out != x.channels())
     throw std::invalid_argument("basic_block without a shortcut conv needs c_in == c_out");
-  const KernelMap& map = m.submanifold_map(x.set_id, kernel);
-  check_map_inputs(map, x.feats.rows(), x.feats.cols(), conv1);
-  if (conv2.c_in != conv1.c_out || conv2.volume != map.volume)
+  const BlockMaps maps = block_maps(x, sets, kernel);
+  const KernelMap &map1 = *maps.conv1, &map2 = *maps.conv2;
+  const int out_id = maps.out;
+  check_map_inputs(map1, x.feats.rows(), x.feats.cols(), conv1);
+  if (conv2.c_in != conv1.c_out || conv2.volume != map1.volume)
     throw std::invalid_argument("basic_block: conv2 does not follow conv1");
   if (shortcut && (shortcut->c_in != conv1.c_in || shortcut->c_out != conv2.c_out))
     throw std::invalid_argument("basic_block: the shortcut does not map c_in to c_out");
-  // The intermediate tensors stay in position order: one permutation in, one scatter out.
-  const int64_t n = x.size();
-  FeatureMatrix xs(n, x.channels()), h(n, conv1.c_out), out(n, conv2.c_out);
-  if (n == 0) return x.replace(std::move(out));
+  // The intermediate tensors stay in position order: one permutation in, one scatter out. The
+  // output set is a time slice of the input's, so its positions are the input's last ones
+  // (sparse_tensor.hpp): the shortcut reads the tail of the permuted input.
+  const int64_t n = x.size(), n_mid = map1.n_out, n_out = map2.n_out;
+  FeatureMatrix xs(n, x.channels()), h(n_mid, conv1.c_out), out(n_out, conv2.c_out);
+  if (n == 0 || n_out == 0) return SparseTensor(&m, out_id, std::move(out));
   ThreadPool* pool = m.pool();
-  permute_rows(x.feats.data(), x.channels(), *map.in_order, xs.data(), pool);
-  run_map(map, xs.data(), conv1, nullptr, nullptr, true, h.data(), nullptr, pool, ConvAlgorithm::kAuto);
-  const FeatureMatrix s = shortcut ? linear(xs, *shortcut, Epilogue{}, pool) : FeatureMatrix();
-  run_map(map, h.data(), conv2, shortcut ? s.data() : xs.data(), nullptr, true, out.data(), map.out_order->data(), pool,
+  permute_rows(x.feats.data(), x.channels(), *map1.in_order, xs.data(), pool);
+  run_map(map1, xs.data(), conv1, nullptr, nullptr, true, h.data(), nullptr, pool, ConvAlgorithm::kAuto);
+  const float* x_out = xs.data() + (n - n_out) * x.channels();
+  const FeatureMatrix s = shortcut ? linear(FeatureMatrix(xs.bottomRows(n_out)), *shortcut, Epilogue{}, pool)
+                                   : FeatureMatrix();
+  run_map(map2, h.data(), conv2, shortcut ? s.data() : x_out, nullptr, true, out.data(), map2.out_order->data(), pool,
           ConvAlgorithm::kAuto);
-  return x.replace(std::move(out));
+  return SparseTensor(&m, out_id, std::move(out));
 }
 
 FeatureMatrix concat_features(const std::vector<const FeatureMatrix*>& parts) {

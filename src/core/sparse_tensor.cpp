@@ -682,6 +682,43 @@ std::unique_ptr<KernelMap> build_hash(const CoordinateSet& src, const Coordinate
 }
 
 /// The transpose of `fwd`: each tap swapped (still sorted, see assemble), orders swapped.
+/// The map from a time slice `src` to a time slice `dst`, cut out of `parent`, a map between
+/// supersets of theirs with the same roots (kernel and dilation alike): a slice's positions are
+/// the last ones of its superset's (the time is the keys' top field), so the pairs whose ends lie
+/// in both slices are a suffix of every tap (its pairs ascend in both positions), shifted.
+std::unique_ptr<KernelMap> cut_map(const KernelMap& parent, const CoordinateSet& src, const CoordinateSet& dst,
+                                   const MapBuildOptions& opt, ThreadPool* pool) {
+  auto m = std::make_unique<KernelMap>();
+  m->volume = parent.volume;
+  m->n_in = src.size();
+  m->n_out = dst.size();
+  m->in_order = src.order;
+  m->out_order = dst.order;
+  const int32_t in0 = static_cast<int32_t>(parent.n_in - m->n_in), out0 = static_cast<int32_t>(parent.n_out - m->n_out);
+  const int K = parent.volume;
+  std::vector<int64_t> first(static_cast<size_t>(K));
+  m->tap_begin.assign(static_cast<size_t>(K) + 1, 0);
+  for (int k = 0; k < K; ++k) {
+    const KernelPair* b = parent.tap(k);
+    const KernelPair* e = b + parent.tap_pairs(k);
+    const KernelPair* p = std::lower_bound(b, e, out0, [](const KernelPair& q, int32_t o) { return q.out < o; });
+    while (p < e && p->in < in0) ++p;  // inputs ascend too: the rest all lie in the input slice
+    first[static_cast<size_t>(k)] = p - parent.pairs.data();
+    m->tap_begin[k + 1] = m->tap_begin[k] + (e - p);
+  }
+  m->pairs.resize(static_cast<size_t>(m->tap_begin[K]));
+  parallel_ranges(pool, K, 1, [&](int64_t k0, int64_t k1, int) {
+    for (int64_t k = k0; k < k1; ++k) {
+      const KernelPair* s = parent.pairs.data() + first[static_cast<size_t>(k)];
+      KernelPair* d = m->pairs.data() + m->tap_begin[k];
+      for (int64_t i = 0, n = m->tap_begin[k + 1] - m->tap_begin[k]; i < n; ++i)
+        d[i] = KernelPair{s[i].in - in0, s[i].out - out0};
+    }
+  });
+  build_tiles(*m, opt.tile_rows, pool);
+  return m;
+}
+
 std::unique_ptr<KernelMap> transpose_map(const KernelMap& fwd, const MapBuildOptions& opt, ThreadPool* pool) {
   auto m = std::make_unique<KernelMap>();
   m->volume = fwd.volume;
@@ -763,7 +800,84 @@ const CoordinateSet& CoordinateManager::set(int id) const {
 void CoordinateManager::clear() {
   maps_.clear();
   strided_.clear();
+  slices_.clear();
   sets_.clear();
+}
+
+bool CoordinateManager::slice_of(int sub_id, int set_id) const {
+  if (sub_id == set_id) return true;
+  const CoordinateSet& sub = set(sub_id);
+  const CoordinateSet& s = set(set_id);
+  return root_of(sub_id) == root_of(set_id) && sub.t_min && (!s.t_min || *s.t_min <= *sub.t_min);
+}
+
+const KernelMap* CoordinateManager::superset_map(int in_id, int out_id, const Kernel& kernel,
+                                                 const Vec4i& dilation) const {
+  if (set(in_id).t_min == std::nullopt && set(out_id).t_min == std::nullopt) return nullptr;
+  const KernelMap* best = nullptr;
+  for (const auto& [k, m] : maps_) {
+    const auto& [dir, in, out, kern, dil] = k;
+    if (dir != 0 || !(kern == kernel) || dil != dilation || (in == in_id && out == out_id)) continue;
+    if (slice_of(in_id, in) && slice_of(out_id, out) && (!best || m->num_pairs() < best->num_pairs())) best = m.get();
+  }
+  return best;
+}
+
+int CoordinateManager::root_of(int id) const {
+  const int root = set(id).root;
+  return root < 0 ? id : root;
+}
+
+int CoordinateManager::time_slice(int id, std::optional<int32_t> t_min) {
+  const CoordinateSet& s = set(id);
+  if (!t_min || (s.t_min && *t_min <= *s.t_min)) return id;
+  if (s.dim != 4) throw std::invalid_argument("time_slice needs a 4D coordinate set");
+  const int root_id = root_of(id);
+  const CoordinateSet& root = set(root_id);
+  if (root.size() == 0 || root.lo[3] >= *t_min) return root_id;
+  const auto key = std::make_pair(root_id, *t_min);
+  if (auto it = slices_.find(key); it != slices_.end()) return it->second;
+  auto slice = std::make_unique<CoordinateSet>();
+  slice->dim = 4;
+  slice->stride = root.stride;
+  slice->shape = root.shape;
+  slice->root = root_id;
+  slice->t_min = t_min;
+  std::vector<int32_t> new_row(static_cast<size_t>(root.size()), -1);
+  int32_t kept = 0;
+  for (int64_t r = 0; r < root.size(); ++r) {
+    const int32_t* c = root.site(r);
+    if (c[3] < *t_min) continue;
+    new_row[static_cast<size_t>(r)] = kept++;
+    slice->coords.insert(slice->coords.end(), c, c + 4);
+  }
+  // The root's positions restricted to the kept rows are already sorted: no new sort.
+  std::vector<int32_t> order;
+  order.reserve(static_cast<size_t>(kept));
+  for (const int32_t r : *root.order)
+    if (new_row[static_cast<size_t>(r)] >= 0) order.push_back(new_row[static_cast<size_t>(r)]);
+  finish_set(*slice, std::move(order));
+  sets_.push_back(std::move(slice));
+  const int slice_id = static_cast<int>(sets_.size()) - 1;
+  slices_[key] = slice_id;
+  return slice_id;
+}
+
+std::vector<int32_t> CoordinateManager::rows_within(int sub_id, int set_id) const {
+  const CoordinateSet& sub = set(sub_id);
+  const CoordinateSet& s = set(set_id);
+  std::vector<int32_t> rows;
+  rows.reserve(static_cast<size_t>(sub.size()));
+  if (sub_id == set_id) {
+    for (int64_t r = 0; r < s.size(); ++r) rows.push_back(static_cast<int32_t>(r));
+    return rows;
+  }
+  if (root_of(sub_id) != root_of(set_id) || !sub.t_min || (s.t_min && *sub.t_min < *s.t_min))
+    throw std::invalid_argument("rows_within: set " + std::to_string(sub_id) + " is no time slice of set " +
+                                std::to_string(set_id));
+  for (int64_t r = 0; r < s.size(); ++r)
+    if (s.site(r)[3] >= *sub.t_min) rows.push_back(static_cast<int32_t>(r));
+  return rows;
 }
 
 int CoordinateManager::strided_set(int in_id, const Kernel& kernel, const Vec4i& factor_in) {
@@ -898,6 +1012,8 @@ const KernelMap& CoordinateManager::kernel_map(int in_id, int out_id, const Kern
   for (int d = 0; d < src.dim; ++d) dilation[d] = dilation_in[d];
   const MapKey key{0, in_id, out_id, kernel, dilation};
   if (auto it = maps_.find(key); it != maps_.end()) return *it->second;
+  if (const KernelMap* parent = superset_map(in_id, out_id, kernel, dilation))
+    return *(maps_[key] = cut_map(*parent, src, dst, options_, pool_));
   const bool mirror = in_id == out_id && kernel.symmetric() && options_.use_symmetry && kernel.volume() > 1;
   std::unique_ptr<KernelMap> m;
   if (options_.method == MapBuildOptions::Method::kMerge && offsets_stay_packable(dst, kernel, dilation, +1))
@@ -924,6 +1040,18 @@ SparseTensor SparseTensor::from_coords(CoordinateManager& m, int dim, std::vecto
   if (feats.rows() != n) throw std::invalid_argument("feature rows differ from the number of sites");
   const int id = m.add(dim, std::move(coords), stride, shape);
   return SparseTensor(&m, id, std::move(feats));
+}
+
+SparseTensor restrict_to(const SparseTensor& x, int set_id) {
+  if (set_id == x.set_id) return x;
+  const std::vector<int32_t> rows = x.manager->rows_within(set_id, x.set_id);
+  FeatureMatrix f(static_cast<int64_t>(rows.size()), x.feats.cols());
+  for (size_t i = 0; i < rows.size(); ++i) f.row(static_cast<int64_t>(i)) = x.feats.row(rows[i]);
+  return SparseTensor(x.manager, set_id, std::move(f));
+}
+
+SparseTensor time_slice(const SparseTensor& x, std::optional<int32_t> t_min) {
+  return restrict_to(x, x.manager->time_slice(x.set_id, t_min));
 }
 
 // ---------------------------------------------------------------- points <-> voxels

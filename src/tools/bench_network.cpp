@@ -1,7 +1,7 @@
 // bench_network: per-stage timings of the C++ network on one window of a KITTI-layout sequence
 // (docs/NETWORK_CPP.md).
 //
-//   bench_network --model M.json --sequence SEQ_DIR [--scan 19] [--threads 1,2] [--reps 3]
+//   bench_network --model M.json --sequence SEQ_DIR [--scan 19] [--threads 1,2] [--reps 3] [--no-prune]
 //
 // The window is the model's N scans ending at --scan, built by insmos::ScanWindow from the
 // sequence's poses and times. Thread counts are interleaved rep by rep (a shared machine drifts);
@@ -37,7 +37,7 @@ std::vector<int> parse_list(const std::string& s) {
 }
 
 int usage() {
-  std::cerr << "usage: bench_network --model M.json --sequence SEQ_DIR [--scan 19] [--threads 1,2] [--reps 3]\n";
+  std::cerr << "usage: bench_network --model M.json --sequence SEQ_DIR [--scan 19] [--threads 1,2] [--reps 3] [--no-prune]\n";
   return 2;
 }
 
@@ -46,6 +46,7 @@ int usage() {
 int main(int argc, char** argv) {
   std::string model_path, seq_path;
   int scan = 19, reps = 3;
+  bool prune = true;
   std::vector<int> threads{1, 2};
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
@@ -58,6 +59,7 @@ int main(int argc, char** argv) {
     else if (a == "--scan") scan = std::stoi(value());
     else if (a == "--threads") threads = parse_list(value());
     else if (a == "--reps") reps = std::stoi(value());
+    else if (a == "--no-prune") prune = false;
     else return usage();
   }
   if (model_path.empty() || seq_path.empty() || threads.empty() || reps < 1) return usage();
@@ -84,6 +86,7 @@ int main(int argc, char** argv) {
     for (int t : threads) {  // warm-up: page faults, scratch buffers
       ThreadPool pool(t);
       Network net(model, &pool);
+      net.set_pruning(prune);
       net.forward(window);
     }
     auto keep_min = [](std::map<std::string, double>& m, const std::string& k, double v) {
@@ -94,6 +97,7 @@ int main(int argc, char** argv) {
       for (int t : threads) {
         ThreadPool pool(t);
         Network net(model, &pool);
+        net.set_pruning(prune);
         const auto t0 = std::chrono::steady_clock::now();
         const NetworkOutput out = net.forward(window);
         totals[t].push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());

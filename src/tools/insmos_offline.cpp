@@ -9,7 +9,7 @@
 //
 // Usage (docs/OFFLINE.md):
 //   insmos_offline --model models/X.json --sequence SEQDIR --out OUTDIR [--threads N]
-//                  [--first A] [--last B] [--no-refine] [--network-out NET] [--n-scans N]
+//                  [--first A] [--last B] [--no-refine] [--no-prune] [--network-out NET] [--n-scans N]
 //                  [--progress-every K] [--quiet]
 //
 // Exit codes: 0 done, 1 failure while running, 2 bad arguments, model or sequence.
@@ -39,7 +39,7 @@ namespace {
 
 const char* kUsage =
     "usage: insmos_offline --model NAME.json --sequence SEQDIR --out OUTDIR [--threads N]\n"
-    "                      [--first A] [--last B] [--no-refine] [--network-out NET]\n"
+    "                      [--first A] [--last B] [--no-refine] [--no-prune] [--network-out NET]\n"
     "                      [--n-scans N]\n"
     "                      [--progress-every K] [--quiet]\n"
     "\n"
@@ -51,6 +51,7 @@ const char* kUsage =
     "  --threads N         threads of the core (default 1; results do not depend on it)\n"
     "  --first A, --last B scan indices (into the sorted velodyne/*.bin), inclusive\n"
     "  --no-refine         skip the instance-based refinement\n"
+  "  --no-prune          compute MotionNet on the whole window (same labels, slower: for checks)\n"
     "  --network-out NET   also write NET/predictions/NNNNNN.label: the labels before\n"
     "                      refinement, from the same pass\n"
     "  --n-scans N         window length (default: the model's)\n"
@@ -66,6 +67,7 @@ struct Args {
   int threads = 1;
   std::optional<long> first, last;
   bool refine = true;
+  bool prune = true;
   std::string network_out;
   std::optional<int> n_scans;
   int progress_every = 10;
@@ -109,6 +111,8 @@ Args parse_args(int argc, char** argv) {
       a.last = parse_long(arg, value());
     } else if (arg == "--no-refine") {
       a.refine = false;
+    } else if (arg == "--no-prune") {
+      a.prune = false;
     } else if (arg == "--network-out") {
       a.network_out = value();
     } else if (arg == "--n-scans") {
@@ -195,6 +199,7 @@ int run(const Args& args) {
     config.model_path = args.model;
     config.num_threads = args.threads;
     config.refine = args.refine;
+    config.prune = args.prune;
     config.n_scans = args.n_scans;
     segmenter = std::make_unique<Segmenter>(config);
   } catch (const std::exception& e) {

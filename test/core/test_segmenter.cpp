@@ -282,6 +282,22 @@ TEST(Segmenter, ResultsDoNotDependOnTheThreadCount) {
   }
 }
 
+TEST(Segmenter, PruningGivesTheLabelsOfTheFullWindow) {
+  REQUIRE_MODEL();
+  SegmenterConfig full_config = config_for(model_path, 2);
+  full_config.prune = false;
+  Segmenter pruned(config_for(model_path, 2)), full(full_config);
+  for (int k = 0; k < pruned.n_scans() + 2; ++k) {  // warm-up windows and full ones
+    const PointsXYZI pts = street_scan(k, 0.8 * k);
+    const SegmentationResult a = pruned.process(pts, pose_x(0.8 * k), 0.1 * k);
+    const SegmentationResult b = full.process(pts, pose_x(0.8 * k), 0.1 * k);
+    EXPECT_EQ(a.network_moving, b.network_moving) << "scan " << k;
+    EXPECT_EQ(a.moving, b.moving) << "scan " << k;
+    EXPECT_EQ(a.probability, b.probability) << "scan " << k;  // the SIMD path: bit-identical
+    EXPECT_EQ(a.instance, b.instance) << "scan " << k;
+  }
+}
+
 TEST(Segmenter, WithoutRefinementTheNetworkLabelsStand) {
   REQUIRE_MODEL();
   Segmenter seg(config_for(model_path, 1, /*refine=*/false));

@@ -15,6 +15,7 @@
 #include <vector>
 
 #include "insmos/kernel_isa.hpp"
+#include "insmos/padded_conv.hpp"
 #include "insmos/sparse_conv.hpp"
 #include "insmos/sparse_tensor.hpp"
 #include "insmos/thread_pool.hpp"
@@ -763,6 +764,102 @@ TEST(SparseVoxels, MeanOfFirstPointsCapsEachVoxel) {
   EXPECT_EQ(m2(0, 0), 2.5f);
   EXPECT_EQ(m2(1, 0), 0.0f);
   EXPECT_EQ(m2(2, 0), 7.0f);
+}
+
+
+// ---------------------------------------------------------------- time slices (exact pruning)
+namespace slices {
+
+std::vector<int32_t> rows_of_slice(const CoordinateSet& s, int32_t t_min) {
+  std::vector<int32_t> rows;
+  for (int64_t r = 0; r < s.size(); ++r)
+    if (s.site(r)[3] >= t_min) rows.push_back(static_cast<int32_t>(r));
+  return rows;
+}
+
+FeatureMatrix rows(const FeatureMatrix& f, const std::vector<int32_t>& r) {
+  FeatureMatrix out(static_cast<int64_t>(r.size()), f.cols());
+  for (size_t i = 0; i < r.size(); ++i) out.row(static_cast<int64_t>(i)) = f.row(r[i]);
+  return out;
+}
+
+}  // namespace slices
+
+TEST(SparseSlice, SlicesAreCanonicalAndKeepTheRowOrder) {
+  CoordinateManager m;
+  const auto coords = random_sites(4, 3000, 12, {1, 1, 1, 1}, std::nullopt, 41, 6);
+  const int root = m.add(4, coords, {1, 1, 1, 1});
+  EXPECT_EQ(m.time_slice(root, std::nullopt), root);
+  EXPECT_EQ(m.time_slice(root, -5), root);  // keeps every site (t in -5..0)
+  const int s2 = m.time_slice(root, -2), s1 = m.time_slice(root, -1);
+  EXPECT_NE(s2, root);
+  EXPECT_EQ(m.time_slice(s2, -1), s1);  // a slice of a slice is the root's slice
+  EXPECT_EQ(m.time_slice(s1, -2), s1);  // asking for more than a slice holds keeps it
+  EXPECT_EQ(m.time_slice(root, -2), s2);
+  const std::vector<int32_t> want = slices::rows_of_slice(m.set(root), -2);
+  EXPECT_EQ(m.rows_within(s2, root), want);
+  ASSERT_EQ(m.set(s2).size(), static_cast<int64_t>(want.size()));
+  for (size_t i = 0; i < want.size(); ++i)
+    EXPECT_EQ(0, std::memcmp(m.set(s2).site(static_cast<int64_t>(i)), m.set(root).site(want[i]), 4 * sizeof(int32_t)));
+  // positions: the slice's sorted keys are the last ones of its root's
+  const auto& rk = m.set(root).sorted_keys;
+  const auto& sk = m.set(s2).sorted_keys;
+  EXPECT_TRUE(std::equal(sk.begin(), sk.end(), rk.end() - static_cast<int64_t>(sk.size())));
+  EXPECT_THROW(m.rows_within(root, s2), std::invalid_argument);
+  const int other = m.add(4, coords, {1, 1, 1, 1});
+  EXPECT_THROW(m.rows_within(m.time_slice(other, -1), s2), std::invalid_argument);
+}
+
+TEST(SparseSlice, CutMapsEqualBuiltMaps) {
+  const auto coords = random_sites(4, 4000, 10, {1, 1, 1, 1}, std::nullopt, 43, 6);
+  const Kernel k = Kernel::cube(4, 3);
+  CoordinateManager cut, built;
+  const int a = cut.add(4, coords, {1, 1, 1, 1}), b = built.add(4, coords, {1, 1, 1, 1});
+  cut.submanifold_map(a, k);  // the parent the slices' maps are cut from
+  const KernelMap& from_parent = cut.kernel_map(cut.time_slice(a, -3), cut.time_slice(a, -2), k, {1, 1, 1, 1});
+  const KernelMap& direct = built.kernel_map(built.time_slice(b, -3), built.time_slice(b, -2), k, {1, 1, 1, 1});
+  EXPECT_EQ(built.num_maps(), 1u);
+  EXPECT_EQ(cut.num_maps(), 2u);
+  ASSERT_EQ(from_parent.tap_begin, direct.tap_begin);
+  for (int64_t p = 0; p < direct.num_pairs(); ++p) {
+    ASSERT_EQ(from_parent.pairs[p].in, direct.pairs[p].in) << p;
+    ASSERT_EQ(from_parent.pairs[p].out, direct.pairs[p].out) << p;
+  }
+  EXPECT_EQ(from_parent.tile_begin, direct.tile_begin);
+}
+
+TEST(SparseSlice, PrunedLayersEqualTheFullOnesOnTheirSlice) {
+  ThreadPool pool(2);
+  CoordinateManager m(&pool);
+  const auto coords = random_sites(4, 5000, 9, {2, 2, 2, 1}, std::nullopt, 45, 6);
+  const int64_t n = static_cast<int64_t>(coords.size()) / 4;
+  const Kernel k = Kernel::cube(4, 3);
+  const SparseTensor x = SparseTensor::from_coords(m, 4, coords, random_feats(n, 8, 46), {2, 2, 2, 1});
+  const int mid = m.time_slice(x.set_id, -2), out = m.time_slice(x.set_id, -1);
+  const std::vector<int32_t> mid_rows = m.rows_within(mid, x.set_id), out_rows = m.rows_within(out, x.set_id);
+  ASSERT_LT(out_rows.size(), mid_rows.size());
+  // a submanifold conv onto a slice: bit-identical to the full conv's rows (same pairs, same order)
+  const ConvWeight w = random_weight(81, 8, 16, 47);
+  EXPECT_EQ(subm_conv(x, out, k, w).feats, slices::rows(subm_conv(x, k, w).feats, out_rows));
+  // BasicBlocks: the SIMD tile path (c_out 16) and the padded Eigen path (c_out 4)
+  for (int co : {16, 4}) {
+    const ConvWeight c1 = random_weight(81, 8, co, 48), c2 = random_weight(81, co, co, 49), sc = random_weight(1, 8, co, 50);
+    const SparseTensor full = basic_block(x, k, c1, c2, &sc);
+    const SparseTensor pruned = basic_block(x, BlockSets{mid, out}, k, c1, c2, &sc);
+    EXPECT_EQ(pruned.set_id, out);
+    const FeatureMatrix want = slices::rows(full.feats, out_rows);
+    if (co % 8 == 0) {
+      EXPECT_EQ(pruned.feats, want) << "c_out " << co;
+    } else {  // the Eigen path's GEMMs round by tile shape, and a slice has other tiles
+      ASSERT_EQ(pruned.feats.rows(), want.rows());
+      EXPECT_LE((pruned.feats - want).cwiseAbs().maxCoeff(), 1e-5f * std::max(1.0f, want.cwiseAbs().maxCoeff()));
+    }
+    const PaddedConv p1 = pad_conv(c1), p2 = pad_conv(c2), ps = pad_conv(sc);
+    EXPECT_EQ(basic_block(x, BlockSets{mid, out}, k, p1, p2, &ps).feats,
+              slices::rows(basic_block(x, k, p1, p2, &ps).feats, out_rows)) << "padded, c_out " << co;
+  }
+  EXPECT_THROW(basic_block(x, BlockSets{out, mid}, k, random_weight(81, 8, 16, 51), random_weight(81, 16, 16, 52),
+                           nullptr), std::invalid_argument);
 }
 
 }  // namespace

@@ -35,10 +35,19 @@ class InsMOS(nn.Module):
             raise ValueError("the fusion module needs the detector (detector.enabled)")
         self.fusion = Fusion(cfg["fusion"], det_cfg) if fusion_on else None
 
-    def forward(self, batch: dict) -> dict:
+    def forward(self, batch: dict, prune: bool = True) -> dict:
+        """``prune``: MotionNet computes only what the current scan's logits need (exact: the
+        same logits as prune=False, motion_net.py); its ``motion_sites`` then hold the current
+        scan's sites only."""
         x4d = window_tensor(batch["coords4d"])
-        motion_site_logits = self.motion_net(x4d)
-        motion_logits = motion_site_logits.feats[batch["point_site4d"]]
+        motion_site_logits = self.motion_net(x4d, depth=0 if prune else None)
+        site_rows = x4d.manager.rows_within(motion_site_logits.set_id, x4d.set_id)
+        point_site = batch["point_site4d"]
+        if site_rows is not None:  # full-window row -> row of the current scan's slice
+            slice_row = torch.full((len(x4d),), -1, dtype=torch.long, device=point_site.device)
+            slice_row[site_rows] = torch.arange(len(site_rows), device=point_site.device)
+            point_site = slice_row[point_site]
+        motion_logits = motion_site_logits.feats[point_site]
         out = dict(motion_logits=motion_logits, motion_sites=motion_site_logits)
         if self.detector is None:
             out["logits"] = motion_logits

@@ -2,6 +2,14 @@
 
 Input: 4D voxels (x, y, z, t) of the last N aligned scans, each with the constant feature 0.5.
 Output: 3 logits (unlabeled, static, moving) per stride-1 voxel.
+
+Exact pruning. Only the outputs at the newest scans' sites are used (t >= t_min, t = 0 for the
+current scan), and a layer's output at time t depends on its input at t - r .. t + r only, where
+r = (k_t - 1) / 2 is its temporal reach (0 for the k_t = 1 stem, down and up convs, 1 for 3^4
+blocks). Walking back from the output, each layer therefore needs its input only on the sites
+with t >= t_min - r; :func:`plan_depths` computes these horizons and the forward computes every
+layer on those time slices only (CoordinateManager.time_slice). The values on the sites computed
+are exactly those of the full pass; only the sites nobody reads are skipped.
 """
 from __future__ import annotations
 
@@ -25,10 +33,16 @@ class BasicBlock(nn.Module):
         self.conv1 = ConvBNReLU(c_in, c_out, kernel, ndim, eps=eps)
         self.conv2 = ConvBNReLU(c_out, c_out, kernel, ndim, relu=False, eps=eps)
         self.shortcut = ConvBNReLU(c_in, c_out, 1, ndim, relu=False, eps=eps) if c_in != c_out else None
+        self.reach = temporal_reach(kernel)
 
-    def forward(self, x: SparseTensor) -> SparseTensor:
-        y = self.conv2(self.conv1(x))
-        skip = x if self.shortcut is None else self.shortcut(x)
+    def forward(self, x: SparseTensor, depth: int | None = None) -> SparseTensor:
+        """The outputs on x's sites with t >= -depth (all of them when depth is None)."""
+        m = x.manager
+        mid = m.time_slice(x.set_id, None if depth is None else -(depth + self.reach))
+        out = m.time_slice(x.set_id, None if depth is None else -depth)
+        y = self.conv2(self.conv1(x, out_set=mid), out_set=out)
+        x_out = x.restrict(out)
+        skip = x_out if self.shortcut is None else self.shortcut(x_out)
         return y.replace(torch.relu(y.feats + skip.feats))
 
 
@@ -40,8 +54,10 @@ class Down(nn.Module):
         self.conv = ConvBNReLU(c_in, c_in, DOWN_KERNEL, NDIM, mode="strided", stride=DOWN_STRIDE, eps=BN_EPS)
         self.block = BasicBlock(c_in, c_out, block_kernel, NDIM, BN_EPS)
 
-    def forward(self, x: SparseTensor) -> SparseTensor:
-        return self.block(self.conv(x))
+    def forward(self, x: SparseTensor, depth: int | None = None) -> SparseTensor:
+        # The k_t = 1 strided conv keeps each site's time, so it needs x only where the block does.
+        x_in = x.time_slice(None if depth is None else -(depth + 2 * self.block.reach))
+        return self.block(self.conv(x_in), depth)
 
 
 class Up(nn.Module):
@@ -52,8 +68,10 @@ class Up(nn.Module):
         self.conv = ConvBNReLU(c_in, c_out, DOWN_KERNEL, NDIM, mode="transposed", eps=BN_EPS)
         self.block = BasicBlock(c_out + c_skip, c_out, block_kernel, NDIM, BN_EPS)
 
-    def forward(self, x: SparseTensor, skip: SparseTensor) -> SparseTensor:
-        return self.block(self.conv(x, target=skip).cat(skip))
+    def forward(self, x: SparseTensor, skip: SparseTensor, depth: int | None = None) -> SparseTensor:
+        t_in = None if depth is None else -(depth + 2 * self.block.reach)
+        skip = skip.time_slice(t_in)
+        return self.block(self.conv(x.time_slice(t_in), target=skip).cat(skip), depth)
 
 
 class MotionNet(nn.Module):
@@ -71,15 +89,51 @@ class MotionNet(nn.Module):
             c_in = c_out
         self.up = nn.ModuleList(ups)
         self.out = SparseLinear(dec[-1], 3)
+        self.stem_reach = temporal_reach(tuple(cfg["stem_kernel"]))
 
-    def forward(self, x: SparseTensor) -> SparseTensor:
-        levels = [self.stem(x)]
-        for down in self.down:
-            levels.append(down(levels[-1]))
+    def forward(self, x: SparseTensor, depth: int | None = None) -> SparseTensor:
+        """Logits on x's sites with t >= -depth (every site when depth is None): depth 0 gives
+        the current scan's sites only, computing no more than they need (module doc)."""
+        plan = plan_depths(depth, self.stem_reach, self.down[0].block.reach)
+        x = x.time_slice(None if depth is None else -(plan["level"][0] + self.stem_reach))
+        levels = [self.stem(x, out_set=x.manager.time_slice(x.set_id, _t_min(plan["level"][0])))]
+        for i, down in enumerate(self.down):
+            levels.append(down(levels[-1], plan["level"][i + 1]))
         y = levels[-1]
-        for up, skip in zip(self.up, reversed(levels[:-1])):
-            y = up(y, skip)
+        for i, (up, skip) in enumerate(zip(self.up, reversed(levels[:-1]))):
+            y = up(y, skip, plan["up"][i])
         return self.out(y)
+
+
+def temporal_reach(kernel) -> int:
+    """How many scans before (and after) a site a submanifold conv of this kernel reads."""
+    return (int(kernel[3]) - 1) // 2
+
+
+def _t_min(depth: int | None) -> int | None:
+    return None if depth is None else -depth
+
+
+def plan_depths(depth: int | None, stem_reach: int, block_reach: int) -> dict:
+    """How many past scans each tensor of the U-Net must cover for the output to cover ``depth``
+    (None throughout when depth is None: the unpruned network).
+
+    ``level[i]``: the encoder level i output (stem, down.0-2); ``up[i]``: up.i's block output;
+    ``up_in[i]``: up.i's input (its transposed conv and the skip it concatenates). A BasicBlock
+    (two convs of reach r) widens by 2r, the k_t = 1 down/up convs by nothing, and a level that
+    feeds both a skip and the next down conv needs the larger of the two.
+    """
+    if depth is None:
+        return dict(level=[None] * 4, up=[None] * 3, up_in=[None] * 3)
+    grow = 2 * block_reach
+    up = [0, 0, depth]
+    for i in (1, 0):
+        up[i] = up[i + 1] + grow
+    up_in = [d + grow for d in up]
+    level = [0, 0, 0, up_in[0]]
+    for i in (2, 1, 0):
+        level[i] = max(up_in[2 - i], level[i + 1] + grow)
+    return dict(level=level, up=up, up_in=up_in)
 
 
 def window_tensor(coords4d: torch.Tensor) -> SparseTensor:

@@ -139,6 +139,10 @@ class CoordinateSet:
     coords: torch.Tensor  # (N, 1 + D) int64
     stride: tuple[int, ...]
     shape: tuple[int, ...] | None  # bounded grid size in units of the stride, or None
+    # A time slice (CoordinateManager.time_slice) is the rows of `root` whose time is >= t_min;
+    # a set that is no slice is its own root (t_min None).
+    root: int = -1
+    t_min: int | None = None
     _index: SiteIndex | None = field(default=None, repr=False)
 
     _table: object = field(default=None, repr=False)
@@ -165,6 +169,7 @@ class KernelMap:
     in_rows: torch.Tensor  # (P,) int64
     out_rows: torch.Tensor  # (P,) int64
     offsets: torch.Tensor  # (K + 1,) int64, on the CPU
+    _grouped: dict = field(default_factory=dict, repr=False)
 
     @staticmethod
     def from_taps(taps: list) -> "KernelMap":
@@ -185,6 +190,16 @@ class KernelMap:
         a, b = int(self.offsets[k]), int(self.offsets[k + 1])
         return self.in_rows[a:b], self.out_rows[a:b]
 
+    def grouped(self, side: str, n_rows: int):
+        """The pairs regrouped by their ``side`` ("out" or "in") row for the native kernels
+        (sparse_native.pairs_by_row), made once per map and side: a map serves the forward and
+        backward passes of every layer that shares it."""
+        if side not in self._grouped:
+            rows, other = (self.out_rows, self.in_rows) if side == "out" else (self.in_rows, self.out_rows)
+            self._grouped[side] = sparse_native.pairs_by_row(rows.contiguous(), other.contiguous(), self.offsets,
+                                                             n_rows)
+        return self._grouped[side]
+
 
 class CoordinateManager:
     """Owns the coordinate sets of one forward pass and caches their kernel maps.
@@ -197,10 +212,43 @@ class CoordinateManager:
         self.sets: list[CoordinateSet] = []
         self._maps: dict = {}
         self._strided: dict = {}
+        self._slices: dict = {}
 
     def add(self, coords: torch.Tensor, stride, shape=None) -> int:
         self.sets.append(CoordinateSet(coords, tuple(stride), None if shape is None else tuple(shape)))
+        self.sets[-1].root = len(self.sets) - 1
         return len(self.sets) - 1
+
+    def time_slice(self, set_id: int, t_min: int | None) -> int:
+        """The sites of a 4D set whose time (last coordinate) is >= t_min, in the set's row order.
+
+        Slices are canonical: a slice of a slice is a slice of their root, and a slice that keeps
+        every site is the set itself, so equal site sets share one id (and their kernel maps).
+        ``t_min`` None keeps everything.
+        """
+        cset = self.sets[set_id]
+        if t_min is None or (cset.t_min is not None and t_min <= cset.t_min):
+            return set_id
+        root = self.sets[cset.root]
+        times = root.coords[:, -1]
+        if len(times) == 0 or int(times.min()) >= t_min:
+            return cset.root
+        key = (cset.root, t_min)
+        if key not in self._slices:
+            keep = times >= t_min
+            self.sets.append(CoordinateSet(root.coords[keep], root.stride, root.shape, root=cset.root, t_min=t_min))
+            self._slices[key] = len(self.sets) - 1
+        return self._slices[key]
+
+    def rows_within(self, sub_id: int, set_id: int) -> torch.Tensor | None:
+        """The rows of ``set_id`` that hold the sites of ``sub_id``, a time slice of it (None when
+        they are the same set)."""
+        if sub_id == set_id:
+            return None
+        sub, cset = self.sets[sub_id], self.sets[set_id]
+        if sub.root != cset.root or sub.t_min is None or (cset.t_min is not None and sub.t_min < cset.t_min):
+            raise ValueError("rows_within needs a time slice of the set")
+        return torch.nonzero(cset.coords[:, -1] >= sub.t_min, as_tuple=True)[0]
 
     def strided_set(self, in_id: int, kernel: Kernel, factor: tuple[int, ...]) -> int:
         """The output set of a strided conv (see module doc), created once per (input, kernel, S)."""
@@ -315,6 +363,15 @@ class SparseTensor:
         """Same sites, new features."""
         return SparseTensor(feats, self.manager, self.set_id)
 
+    def time_slice(self, t_min: int | None) -> "SparseTensor":
+        """The sites whose time is >= t_min, with their features (itself when it keeps all)."""
+        return self.restrict(self.manager.time_slice(self.set_id, t_min))
+
+    def restrict(self, set_id: int) -> "SparseTensor":
+        """The features on ``set_id``, a time slice of this tensor's set."""
+        rows = self.manager.rows_within(set_id, self.set_id)
+        return self if rows is None else SparseTensor(self.feats[rows], self.manager, set_id)
+
     def cat(self, *others: "SparseTensor") -> "SparseTensor":
         for o in others:
             if o.manager is not self.manager or o.set_id != self.set_id:
@@ -336,7 +393,7 @@ class _GatherGemmScatter(torch.autograd.Function):
         ctx.kmap = kmap
         ctx.native = feats.dtype == torch.float32 and weight.dtype == torch.float32 and sparse_native.usable(feats, weight)
         if ctx.native:
-            return sparse_native.conv_forward(feats, weight, kmap.in_rows, kmap.out_rows, kmap.offsets, n_out)
+            return sparse_native.conv_forward(feats, weight, kmap, n_out)
         out = feats.new_zeros(n_out, weight.shape[2])
         for k in range(kmap.volume):
             rows_in, rows_out = kmap.tap(k)
@@ -350,8 +407,7 @@ class _GatherGemmScatter(torch.autograd.Function):
         kmap = ctx.kmap
         need_in, need_w = ctx.needs_input_grad[0], ctx.needs_input_grad[1]
         if ctx.native:
-            grad_feats, grad_weight = sparse_native.conv_backward(
-                feats, weight, kmap.in_rows, kmap.out_rows, kmap.offsets, grad_out, need_in, need_w)
+            grad_feats, grad_weight = sparse_native.conv_backward(feats, weight, kmap, grad_out, need_in, need_w)
             return grad_feats, grad_weight, None, None
         grad_feats = torch.zeros_like(feats) if need_in else None
         grad_weight = torch.zeros_like(weight) if need_w else None
@@ -391,10 +447,12 @@ class SparseConv(nn.Module):
         bound = (6.0 / (c_in * self.kernel.volume)) ** 0.5 / 2 ** 0.5
         nn.init.uniform_(self.weight, -bound, bound)
 
-    def forward(self, x: SparseTensor, target: SparseTensor | None = None) -> SparseTensor:
+    def forward(self, x: SparseTensor, target: SparseTensor | None = None, out_set: int | None = None) -> SparseTensor:
+        """``out_set`` (subm only): compute the outputs on this subset of x's sites (a time slice
+        of x's set), exactly the rows of the full output that it holds."""
         m = x.manager
         if self.mode == "subm":
-            out_id = x.set_id
+            out_id = x.set_id if out_set is None else out_set
             kmap = m.kernel_map(x.set_id, out_id, self.kernel, x.stride)
         elif self.mode == "strided":
             out_id = m.strided_set(x.set_id, self.kernel, self.factor)
@@ -431,8 +489,8 @@ class ConvBNReLU(nn.Module):
         self.bn = SparseBatchNorm(c_out, eps=eps)
         self.relu = relu
 
-    def forward(self, x: SparseTensor, target: SparseTensor | None = None) -> SparseTensor:
-        y = self.bn(self.conv(x, target))
+    def forward(self, x: SparseTensor, target: SparseTensor | None = None, out_set: int | None = None) -> SparseTensor:
+        y = self.bn(self.conv(x, target, out_set))
         return y.replace(torch.relu(y.feats)) if self.relu else y
 
 

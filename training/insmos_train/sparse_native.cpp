@@ -4,8 +4,10 @@
 // maps by hash lookups of packed keys, and the gather -> multiply -> scatter-add convolution with
 // its gradients. tests/test_sparse.py checks them against the torch path.
 //
-// Determinism: inside one tap every output row (and every input row) appears at most once, so the
-// pairs of one tap are split among threads without races, and taps run one after the other.
+// Determinism: a convolution sums every output row's taps in tap order in one pass over the pairs
+// regrouped by that row (insmos_pairs_by_row; the gradient of the input likewise by input row),
+// and every tap's weight gradient in its pair order on one thread: results do not depend on the
+// thread count.
 #include <algorithm>
 #include <cstdint>
 #include <cstring>
@@ -93,34 +95,6 @@ int64_t insmos_table_pairs(const void* table, const int64_t* dst_keys, int64_t n
 
 namespace {
 
-// y[out] += x[in] @ w for the pairs [begin, end) of one tap; COUT > 0 fixes the output width at
-// compile time so that the inner loops vectorise (0 = any width).
-template <int COUT>
-void gemm_pairs(const float* x_all, int64_t cin, const float* w, int64_t cout_rt, const int64_t* in_rows,
-                const int64_t* out_rows, int64_t begin, int64_t end, float* y_all) {
-  const int64_t cout = COUT > 0 ? COUT : cout_rt;
-  for (int64_t p = begin; p < end; ++p) {
-    const float* x = x_all + in_rows[p] * cin;
-    float* y = y_all + out_rows[p] * cout;
-    if constexpr (COUT > 0) {
-      float acc[COUT];
-      for (int co = 0; co < COUT; ++co) acc[co] = y[co];
-      for (int64_t ci = 0; ci < cin; ++ci) {
-        const float xv = x[ci];
-        const float* wr = w + ci * COUT;
-        for (int co = 0; co < COUT; ++co) acc[co] += xv * wr[co];
-      }
-      for (int co = 0; co < COUT; ++co) y[co] = acc[co];
-    } else {
-      for (int64_t ci = 0; ci < cin; ++ci) {
-        const float xv = x[ci];
-        const float* wr = w + ci * cout;
-        for (int64_t co = 0; co < cout; ++co) y[co] += xv * wr[co];
-      }
-    }
-  }
-}
-
 // acc += x[in]^T g[out] over the pairs [begin, end) (acc is cin x cout).
 template <int COUT>
 void outer_pairs(const float* x_all, int64_t cin, const float* g_all, int64_t cout_rt, const int64_t* in_rows,
@@ -146,18 +120,6 @@ using PairKernel = void (*)(const float*, int64_t, const float*, int64_t, const 
 
 #define INSMOS_WIDTHS(X) X(1) X(2) X(3) X(4) X(6) X(8) X(12) X(16) X(24) X(32) X(48) X(64) X(128)
 
-PairKernel gemm_kernel(int64_t width) {
-  switch (width) {
-#define INSMOS_CASE(N) \
-  case N:              \
-    return gemm_pairs<N>;
-    INSMOS_WIDTHS(INSMOS_CASE)
-#undef INSMOS_CASE
-    default:
-      return gemm_pairs<0>;
-  }
-}
-
 PairKernel outer_kernel(int64_t width) {
   switch (width) {
 #define INSMOS_CASE(N) \
@@ -170,19 +132,45 @@ PairKernel outer_kernel(int64_t width) {
   }
 }
 
-// Runs fn(k, begin, end) over the pairs of every tap: taps one after the other, the pairs of a tap
-// split statically among the threads (each row appears once per tap, so there are no races).
-template <class Fn>
-void for_each_tap(const int64_t* offsets, int64_t taps, bool parallel, Fn fn) {
-#pragma omp parallel if (parallel)
-  {
-    const int64_t threads = omp_get_num_threads(), me = omp_get_thread_num();
-    for (int64_t k = 0; k < taps; ++k) {
-      const int64_t n = offsets[k + 1] - offsets[k];
-      const int64_t begin = offsets[k] + n * me / threads, end = offsets[k] + n * (me + 1) / threads;
-      if (begin < end) fn(k, begin, end);
-#pragma omp barrier
+// Pair lists reordered by one side's row (row-major CSR), built once per kernel map and side.
+// For every row r the pairs with that row, in tap order: a convolution can then sum each output
+// row's taps in one pass (the row stays in registers and is written once, no barrier per tap),
+// adding them in the same order as a tap-by-tap loop, so the sums are the same.
+template <int COUT>
+void rows_product(const float* x_all, int64_t cin, const float* w_all, int64_t cout_rt, const int64_t* begin,
+                  const int32_t* other, const int32_t* tap, int64_t n_rows, float* y_all) {
+  const int64_t cout = COUT > 0 ? COUT : cout_rt;
+#pragma omp parallel for schedule(static, 256) if (n_rows >= kParallelMin)
+  for (int64_t r = 0; r < n_rows; ++r) {
+    // a fixed width sums in registers, any other straight into the output row
+    float local[COUT > 0 ? COUT : 1];
+    float* acc = COUT > 0 ? local : y_all + r * cout;
+    for (int64_t co = 0; co < cout; ++co) acc[co] = 0.f;
+    for (int64_t p = begin[r]; p < begin[r + 1]; ++p) {
+      const float* x = x_all + static_cast<int64_t>(other[p]) * cin;
+      const float* w = w_all + static_cast<int64_t>(tap[p]) * cin * cout;
+      for (int64_t ci = 0; ci < cin; ++ci) {
+        const float xv = x[ci];
+        const float* wr = w + ci * cout;
+        for (int64_t co = 0; co < cout; ++co) acc[co] += xv * wr[co];
+      }
     }
+    if constexpr (COUT > 0) std::memcpy(y_all + r * cout, local, sizeof(local));
+  }
+}
+
+using RowsKernel = void (*)(const float*, int64_t, const float*, int64_t, const int64_t*, const int32_t*,
+                            const int32_t*, int64_t, float*);
+
+RowsKernel rows_kernel(int64_t width) {
+  switch (width) {
+#define INSMOS_CASE(N) \
+  case N:              \
+    return rows_product<N>;
+    INSMOS_WIDTHS(INSMOS_CASE)
+#undef INSMOS_CASE
+    default:
+      return rows_product<0>;
   }
 }
 
@@ -190,55 +178,39 @@ void for_each_tap(const int64_t* offsets, int64_t taps, bool parallel, Fn fn) {
 
 extern "C" {
 
-// out[out_rows[p]] += feats[in_rows[p]] @ W[k] for the pairs p of every tap k (CSR offsets).
-void insmos_conv_forward(const float* feats, int64_t cin, const float* weight, int64_t cout,
-                         const int64_t* in_rows, const int64_t* out_rows, const int64_t* offsets,
-                         int64_t taps, float* out) {
-  const PairKernel kernel = gemm_kernel(cout);
-  for_each_tap(offsets, taps, offsets[taps] >= kParallelMin, [&](int64_t k, int64_t begin, int64_t end) {
-    kernel(feats, cin, weight + k * cin * cout, cout, in_rows, out_rows, begin, end, out);
-  });
+// The pairs of a tap-major list (key[p], other[p], taps by CSR offsets) grouped by key row:
+// begin (n_rows + 1), and per pair its other row and tap, key rows ascending, taps in order.
+void insmos_pairs_by_row(const int64_t* key, const int64_t* other, const int64_t* offsets, int64_t taps,
+                         int64_t n_rows, int64_t* begin, int32_t* other_out, int32_t* tap_out) {
+  std::fill(begin, begin + n_rows + 1, 0);
+  const int64_t n = offsets[taps];
+  for (int64_t p = 0; p < n; ++p) ++begin[key[p] + 1];
+  for (int64_t r = 0; r < n_rows; ++r) begin[r + 1] += begin[r];
+  std::vector<int64_t> next(begin, begin + n_rows);
+  for (int64_t k = 0; k < taps; ++k)
+    for (int64_t p = offsets[k]; p < offsets[k + 1]; ++p) {
+      const int64_t q = next[key[p]]++;
+      other_out[q] = static_cast<int32_t>(other[p]);
+      tap_out[q] = static_cast<int32_t>(k);
+    }
 }
 
-// grad_in[in_rows[p]] += grad_out[out_rows[p]] @ W[k]^T; grad_w[k] = sum_p feats[in]^T grad_out[out].
-// Either output may be null.
-void insmos_conv_backward(const float* feats, int64_t cin, const float* weight, int64_t cout,
-                          const int64_t* in_rows, const int64_t* out_rows, const int64_t* offsets,
-                          int64_t taps, const float* grad_out, float* grad_in, float* grad_w) {
-  const bool parallel = offsets[taps] >= kParallelMin;
-  if (grad_in != nullptr) {
-    // The transposed product is the forward product with W^T and the pairs' roles swapped.
-    std::vector<float> wt(static_cast<size_t>(taps * cin * cout));
-    for (int64_t k = 0; k < taps; ++k)
-      for (int64_t ci = 0; ci < cin; ++ci)
-        for (int64_t co = 0; co < cout; ++co) wt[(k * cout + co) * cin + ci] = weight[(k * cin + ci) * cout + co];
-    const PairKernel kernel = gemm_kernel(cin);
-    for_each_tap(offsets, taps, parallel, [&](int64_t k, int64_t begin, int64_t end) {
-      kernel(grad_out, cout, wt.data() + k * cout * cin, cin, out_rows, in_rows, begin, end, grad_in);
-    });
-  }
-  if (grad_w != nullptr) {
-    // Every thread sums into its own copy of all taps (no barrier between taps), then the copies
-    // are added in thread order: deterministic for a given thread count.
-    const int threads = parallel ? omp_get_max_threads() : 1;
-    const int64_t per_thread = taps * cin * cout;
-    std::vector<float> partial(static_cast<size_t>(threads) * per_thread, 0.f);
-    const PairKernel kernel = outer_kernel(cout);
-#pragma omp parallel num_threads(threads)
-    {
-      const int64_t me = omp_get_thread_num();
-      float* mine = partial.data() + static_cast<size_t>(me) * per_thread;
-      for (int64_t k = 0; k < taps; ++k) {
-        const int64_t n = offsets[k + 1] - offsets[k];
-        const int64_t begin = offsets[k] + n * me / threads, end = offsets[k] + n * (me + 1) / threads;
-        if (begin < end) kernel(feats, cin, grad_out, cout, in_rows, out_rows, begin, end, mine + k * cin * cout);
-      }
-    }
-    for (int t = 0; t < threads; ++t) {
-      const float* a = partial.data() + static_cast<size_t>(t) * per_thread;
-      for (int64_t i = 0; i < per_thread; ++i) grad_w[i] += a[i];
-    }
-  }
+// out[r] = sum over the pairs of row r (in tap order) of feats[other] @ W[tap]; every row written.
+void insmos_conv_rows(const float* feats, int64_t cin, const float* weight, int64_t cout, const int64_t* begin,
+                      const int32_t* other, const int32_t* tap, int64_t n_rows, float* out) {
+  rows_kernel(cout)(feats, cin, weight, cout, begin, other, tap, n_rows, out);
+}
+
+// grad_w[k] = sum over tap k's pairs (in order) of feats[in]^T grad_out[out]: the taps are split
+// among the threads, each tap summed by one thread in pair order, so the result does not depend on
+// the thread count.
+void insmos_conv_weight_grad(const float* feats, int64_t cin, const float* grad_out, int64_t cout,
+                             const int64_t* in_rows, const int64_t* out_rows, const int64_t* offsets, int64_t taps,
+                             float* grad_w) {
+  const PairKernel kernel = outer_kernel(cout);
+#pragma omp parallel for schedule(dynamic, 1) if (offsets[taps] >= kParallelMin)
+  for (int64_t k = 0; k < taps; ++k)
+    kernel(feats, cin, grad_out, cout, in_rows, out_rows, offsets[k], offsets[k + 1], grad_w + k * cin * cout);
 }
 
 }  // extern "C"

@@ -69,8 +69,9 @@ def library():
     lib.insmos_table_free.argtypes = [ptr]
     lib.insmos_table_pairs.restype = i64
     lib.insmos_table_pairs.argtypes = [ptr, ptr, i64, i64, ptr, ptr]
-    lib.insmos_conv_forward.argtypes = [ptr, i64, ptr, i64, ptr, ptr, ptr, i64, ptr]
-    lib.insmos_conv_backward.argtypes = [ptr, i64, ptr, i64, ptr, ptr, ptr, i64, ptr, ptr, ptr]
+    lib.insmos_pairs_by_row.argtypes = [ptr, ptr, ptr, i64, i64, ptr, ptr, ptr]
+    lib.insmos_conv_rows.argtypes = [ptr, i64, ptr, i64, ptr, ptr, ptr, i64, ptr]
+    lib.insmos_conv_weight_grad.argtypes = [ptr, i64, ptr, i64, ptr, ptr, ptr, i64, ptr]
     _lib = lib
     return _lib
 
@@ -105,18 +106,43 @@ class HashTable:
         return rows_in[:count], rows_out[:count]
 
 
-def conv_forward(feats, weight, in_rows, out_rows, offsets, n_out):
-    feats, weight = feats.contiguous().float(), weight.contiguous().float()
-    out = torch.zeros(n_out, weight.shape[2])
-    library().insmos_conv_forward(_p(feats), feats.shape[1], _p(weight), weight.shape[2], _p(in_rows), _p(out_rows),
-                                  _p(offsets), len(offsets) - 1, _p(out))
+def pairs_by_row(rows: torch.Tensor, other: torch.Tensor, offsets: torch.Tensor, n_rows: int):
+    """A tap-major pair list regrouped by ``rows``: (begin (n_rows + 1,) int64, other rows (P,) int32,
+    taps (P,) int32), each row's pairs in tap order."""
+    n = len(rows)
+    if n > 2**31 - 1 or n_rows > 2**31 - 1:
+        raise ValueError("the native kernels hold at most 2^31 - 1 pairs and rows")
+    begin = torch.empty(n_rows + 1, dtype=torch.long)
+    other_out = torch.empty(n, dtype=torch.int32)
+    taps = torch.empty(n, dtype=torch.int32)
+    library().insmos_pairs_by_row(_p(rows), _p(other), _p(offsets), len(offsets) - 1, n_rows, _p(begin),
+                                  _p(other_out), _p(taps))
+    return begin, other_out, taps
+
+
+def _conv_rows(feats, weight, grouped) -> torch.Tensor:
+    """out[r] = sum over row r's pairs (tap order) of feats[other] @ weight[tap]."""
+    begin, other, taps = grouped
+    out = torch.empty(len(begin) - 1, weight.shape[2])
+    library().insmos_conv_rows(_p(feats), feats.shape[1], _p(weight), weight.shape[2], _p(begin), _p(other),
+                               _p(taps), len(begin) - 1, _p(out))
     return out
 
 
-def conv_backward(feats, weight, in_rows, out_rows, offsets, grad_out, need_in: bool, need_weight: bool):
+def conv_forward(feats, weight, kmap, n_out):
+    """out[o] = sum over the taps k (in order) of feats[i] @ W[k] for the pairs (i, o) of tap k."""
+    feats, weight = feats.contiguous().float(), weight.contiguous().float()
+    return _conv_rows(feats, weight, kmap.grouped("out", n_out))
+
+
+def conv_backward(feats, weight, kmap, grad_out, need_in: bool, need_weight: bool):
     feats, weight, grad_out = feats.contiguous().float(), weight.contiguous().float(), grad_out.contiguous().float()
-    grad_in = torch.zeros_like(feats) if need_in else None
-    grad_w = torch.zeros_like(weight) if need_weight else None
-    library().insmos_conv_backward(_p(feats), feats.shape[1], _p(weight), weight.shape[2], _p(in_rows), _p(out_rows),
-                                   _p(offsets), len(offsets) - 1, _p(grad_out), _p(grad_in), _p(grad_w))
+    grad_in = grad_w = None
+    if need_in:  # the transposed product: the pairs by input row, W[k]^T
+        grad_in = _conv_rows(grad_out, weight.transpose(1, 2).contiguous(), kmap.grouped("in", len(feats)))
+    if need_weight:
+        grad_w = torch.zeros_like(weight)
+        library().insmos_conv_weight_grad(_p(feats), feats.shape[1], _p(grad_out), weight.shape[2],
+                                          _p(kmap.in_rows), _p(kmap.out_rows), _p(kmap.offsets),
+                                          len(kmap.offsets) - 1, _p(grad_w))
     return grad_in, grad_w

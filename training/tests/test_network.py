@@ -148,3 +148,60 @@ def test_fixtures_hold_every_stage(tmp_path, sim_vlp16, tiny_cfg):
                 "detector.head.0", "detector.boxes", "fusion.fuse1.feats", "fusion.classifier.feats",
                 "output.logits", "output.moving"]:
         assert key in names, key
+
+
+def _randomise_batch_norm(model, seed=0):
+    """Non-trivial eval-mode BatchNorm statistics, so that pruned and full passes could differ."""
+    g = torch.Generator().manual_seed(seed)
+    for m in model.modules():
+        if isinstance(m, torch.nn.BatchNorm1d):
+            m.running_mean.copy_(torch.randn(m.num_features, generator=g) * 0.1)
+            m.running_var.copy_(torch.rand(m.num_features, generator=g) + 0.5)
+            m.weight.data.copy_(torch.rand(m.num_features, generator=g) + 0.5)
+            m.bias.data.copy_(torch.randn(m.num_features, generator=g) * 0.1)
+
+
+@pytest.mark.parametrize("name", ["tiny", "lite"])
+def test_pruned_network_equals_the_full_one(sim_vlp16, name):
+    """Exact pruning (motion_net.py): the current scan's logits and labels are those of the
+    unpruned network, and the pruned pass computes fewer MotionNet sites."""
+    cfg = load_config(name)
+    ds = WindowDataset([sim_vlp16], cfg, train=False)
+    batch = collate([ds[len(ds) - 1], ds[len(ds) - 3]])  # two full windows in one batch
+    torch.manual_seed(3)
+    model = InsMOS(cfg).eval()
+    _randomise_batch_norm(model)
+    with torch.no_grad():
+        full, pruned = model(batch, prune=False), model(batch, prune=True)
+    for key in ("motion_logits", "logits"):
+        assert torch.allclose(pruned[key], full[key], atol=1e-5, rtol=0), key
+        assert torch.equal(pruned[key].argmax(1), full[key].argmax(1)), key
+    current = batch["coords4d"][:, -1] == 0
+    assert len(pruned["motion_sites"]) == int(current.sum()) < len(full["motion_sites"])
+
+
+def test_pruned_gradients_equal_the_full_ones(window, tiny_cfg):
+    """The loss reads only the current scan's outputs, so pruning leaves every gradient unchanged
+    (BatchNorm in eval mode: in training mode its batch statistics cover the computed sites)."""
+    grads = []
+    for prune in (False, True):
+        torch.manual_seed(0)
+        model = InsMOS(tiny_cfg).eval()
+        _randomise_batch_norm(model)
+        out = model(window, prune=prune)
+        loss = torch.nn.functional.cross_entropy(out["motion_logits"], torch.arange(len(out["motion_logits"])) % 3)
+        loss.backward()
+        grads.append({n: p.grad.clone() for n, p in model.motion_net.named_parameters() if p.grad is not None})
+    assert grads[0].keys() == grads[1].keys() and grads[0]
+    for n in grads[0]:
+        assert torch.allclose(grads[0][n], grads[1][n], atol=1e-6, rtol=1e-4), n
+
+
+def test_pruning_plan_widens_by_each_blocks_temporal_reach():
+    from insmos_train.motion_net import plan_depths
+
+    plan = plan_depths(0, stem_reach=0, block_reach=1)
+    assert plan["up"] == [4, 2, 0] and plan["up_in"] == [6, 4, 2]
+    assert plan["level"] == [12, 10, 8, 6]  # the encoder's first levels need the whole window
+    assert plan_depths(None, 0, 1)["level"] == [None] * 4
+    assert plan_depths(0, 0, 0)["level"] == [0, 0, 0, 0]  # k_t = 1 everywhere: one scan suffices
