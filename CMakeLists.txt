@@ -1,17 +1,23 @@
 # insmos: LiDAR moving-object segmentation (InsMOS) for ROS 1, with a ROS-free C++17 core.
 #
 # Two modes (docs/BUILDING.md):
-#   * ROS (catkin found, INSMOS_CORE_ONLY=OFF): messages, insmos_core, the nodelet and node (when
-#     their sources exist), tools, the gtest binary insmos_core_tests; built by scripts/build.sh
-#     with colcon.
-#   * Core only (no catkin, or -DINSMOS_CORE_ONLY=ON): insmos_core, tools and insmos_core_tests
-#     with plain CMake:
+#   * ROS (catkin found, INSMOS_CORE_ONLY=OFF): messages, insmos_nn, insmos_core, the nodelet and
+#     node (when their sources exist), tools, the gtest binaries insmos_nn_tests and
+#     insmos_core_tests; built by scripts/build.sh with colcon.
+#   * Core only (no catkin, or -DINSMOS_CORE_ONLY=ON): insmos_nn, insmos_core, tools and the two
+#     gtest binaries with plain CMake:
 #       cmake -S . -B build-core && cmake --build build-core && ctest --test-dir build-core
 #
 # Sources are globbed (CONFIGURE_DEPENDS), so adding a file needs no edit here:
-#   src/core/*.cpp       -> library insmos_core (ROS-free: Eigen, nlohmann_json, Threads)
+#   src/core/nn/*.cpp    -> library insmos_nn, the conv engine (sparse tensor, coordinate sets,
+#                           kernel maps, sparse/dense/padded convolutions, micro-kernels, thread
+#                           pool; headers include/insmos/nn/; Eigen, Threads)
+#   src/core/nn/tools/*.cpp -> one executable per file linking insmos_nn only (bench_kernels)
+#   src/core/*.cpp       -> library insmos_core, the method (ROS-free: insmos_nn, nlohmann_json)
 #   src/tools/*.cpp      -> one ROS-free executable per file, named after the file
-#   test/core/*.cpp      -> one gtest binary insmos_core_tests (main() is in test/core/test_main.cpp)
+#   test/nn/*.cpp        -> gtest binary insmos_nn_tests (links insmos_nn only)
+#   test/core/*.cpp      -> one gtest binary insmos_core_tests (main() is in test/core/test_main.cpp,
+#                           which insmos_nn_tests shares)
 #   src/ros/*.cpp        -> shared library insmos_nodelet (the nodelet plugin)     [ROS mode only]
 #   src/ros/node/*.cpp   -> executable insmos_node                                 [ROS mode only]
 #   src/ros/tools/*.cpp  -> one ROS executable per file, named after the file      [ROS mode only]
@@ -67,9 +73,13 @@ endif()
 message(STATUS "insmos: mode ${CMAKE_BUILD_TYPE}, ROS=${INSMOS_ROS}, NATIVE=${INSMOS_NATIVE}, OPENMP=${INSMOS_OPENMP}")
 
 set(INSMOS_SRC ${CMAKE_CURRENT_SOURCE_DIR}/src)
+file(GLOB INSMOS_NN_SOURCES CONFIGURE_DEPENDS ${INSMOS_SRC}/core/nn/*.cpp)
+file(GLOB INSMOS_NN_TOOL_SOURCES CONFIGURE_DEPENDS ${INSMOS_SRC}/core/nn/tools/*.cpp)
 file(GLOB INSMOS_CORE_SOURCES CONFIGURE_DEPENDS ${INSMOS_SRC}/core/*.cpp)
 file(GLOB INSMOS_TOOL_SOURCES CONFIGURE_DEPENDS ${INSMOS_SRC}/tools/*.cpp)
+file(GLOB INSMOS_NN_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test/nn/*.cpp)
 file(GLOB INSMOS_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test/core/*.cpp)
+set(INSMOS_TEST_MAIN ${CMAKE_CURRENT_SOURCE_DIR}/test/core/test_main.cpp)
 
 if(INSMOS_ROS)
   # Every ROS dependency is required once catkin is there: a half-built ROS package is worse
@@ -96,7 +106,7 @@ if(INSMOS_ROS)
   file(GLOB INSMOS_ROS_SOURCES CONFIGURE_DEPENDS ${INSMOS_SRC}/ros/*.cpp)
   file(GLOB INSMOS_NODE_SOURCES CONFIGURE_DEPENDS ${INSMOS_SRC}/ros/node/*.cpp)
   file(GLOB INSMOS_ROS_TOOL_SOURCES CONFIGURE_DEPENDS ${INSMOS_SRC}/ros/tools/*.cpp)
-  set(INSMOS_EXPORTED_LIBRARIES insmos_core)
+  set(INSMOS_EXPORTED_LIBRARIES insmos_core insmos_nn)
   if(INSMOS_ROS_SOURCES)
     list(APPEND INSMOS_EXPORTED_LIBRARIES insmos_nodelet)
   endif()
@@ -108,27 +118,42 @@ if(INSMOS_ROS)
   )
 endif()
 
-# ---------------------------------------------------------------- the ROS-free core
+# ---------------------------------------------------------------- the conv engine
+add_library(insmos_nn STATIC ${INSMOS_NN_SOURCES})
+target_include_directories(insmos_nn PUBLIC
+  $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
+  $<INSTALL_INTERFACE:include>)
+target_link_libraries(insmos_nn PUBLIC Eigen3::Eigen Threads::Threads)
+target_compile_options(insmos_nn PRIVATE ${INSMOS_WARNINGS})
+if(INSMOS_OPENMP)
+  target_link_libraries(insmos_nn PUBLIC OpenMP::OpenMP_CXX)
+  target_compile_definitions(insmos_nn PUBLIC INSMOS_HAVE_OPENMP=1)
+endif()
+
+# ---------------------------------------------------------------- the ROS-free core (the method)
 add_library(insmos_core STATIC ${INSMOS_CORE_SOURCES})
 # The decision rule must round like PyTorch's separate float32 multiply and add (no FMA).
 set_source_files_properties(${INSMOS_SRC}/core/decision.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
 target_include_directories(insmos_core PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
   $<INSTALL_INTERFACE:include>)
-target_link_libraries(insmos_core PUBLIC Eigen3::Eigen nlohmann_json::nlohmann_json Threads::Threads)
+target_link_libraries(insmos_core PUBLIC insmos_nn Eigen3::Eigen nlohmann_json::nlohmann_json Threads::Threads)
 target_compile_options(insmos_core PRIVATE ${INSMOS_WARNINGS})
-if(INSMOS_OPENMP)
-  target_link_libraries(insmos_core PUBLIC OpenMP::OpenMP_CXX)
-  target_compile_definitions(insmos_core PUBLIC INSMOS_HAVE_OPENMP=1)
-endif()
 
 set(INSMOS_TOOL_TARGETS "")
-foreach(source ${INSMOS_TOOL_SOURCES})
+# source, then the library it links: one executable named after the file.
+function(insmos_add_tool source library)
   get_filename_component(name ${source} NAME_WE)
   add_executable(${name} ${source})
-  target_link_libraries(${name} PRIVATE insmos_core)
+  target_link_libraries(${name} PRIVATE ${library})
   target_compile_options(${name} PRIVATE ${INSMOS_WARNINGS})
-  list(APPEND INSMOS_TOOL_TARGETS ${name})
+  set(INSMOS_TOOL_TARGETS ${INSMOS_TOOL_TARGETS} ${name} PARENT_SCOPE)
+endfunction()
+foreach(source ${INSMOS_NN_TOOL_SOURCES})
+  insmos_add_tool(${source} insmos_nn)
+endforeach()
+foreach(source ${INSMOS_TOOL_SOURCES})
+  insmos_add_tool(${source} insmos_core)
 endforeach()
 
 # ---------------------------------------------------------------- the ROS wrapper
@@ -188,8 +213,9 @@ endif()
 set(INSMOS_SHARED_DATA_DIR ${CMAKE_CURRENT_SOURCE_DIR}/../shared/data)
 get_filename_component(INSMOS_SHARED_DATA_DIR ${INSMOS_SHARED_DATA_DIR} ABSOLUTE)
 
-function(insmos_configure_tests target)
-  target_link_libraries(${target} insmos_core Threads::Threads)
+# target, then the library it tests (insmos_core or insmos_nn).
+function(insmos_configure_tests target library)
+  target_link_libraries(${target} ${library} Threads::Threads)
   target_compile_options(${target} PRIVATE ${INSMOS_WARNINGS})
   # Real data (../shared/data) is used when present; the env var INSMOS_SHARED_DATA overrides.
   target_compile_definitions(${target} PRIVATE INSMOS_SHARED_DATA_DIR="${INSMOS_SHARED_DATA_DIR}")
@@ -221,7 +247,13 @@ if(INSMOS_ROS)
   if(CATKIN_ENABLE_TESTING AND INSMOS_TEST_SOURCES)
     catkin_add_gtest(insmos_core_tests ${INSMOS_TEST_SOURCES})
     if(TARGET insmos_core_tests)
-      insmos_configure_tests(insmos_core_tests)
+      insmos_configure_tests(insmos_core_tests insmos_core)
+    endif()
+  endif()
+  if(CATKIN_ENABLE_TESTING AND INSMOS_NN_TEST_SOURCES)
+    catkin_add_gtest(insmos_nn_tests ${INSMOS_NN_TEST_SOURCES} ${INSMOS_TEST_MAIN})
+    if(TARGET insmos_nn_tests)
+      insmos_configure_tests(insmos_nn_tests insmos_nn)
     endif()
   endif()
   # ROS-layer gtests (conversions, parameters): ROS message types, no master. They compile the
@@ -251,12 +283,28 @@ elseif(INSMOS_BUILD_TESTS)
   if(INSMOS_TEST_SOURCES)
     add_executable(insmos_core_tests ${INSMOS_TEST_SOURCES})
     target_link_libraries(insmos_core_tests GTest::gtest)
-    insmos_configure_tests(insmos_core_tests)
+    insmos_configure_tests(insmos_core_tests insmos_core)
     gtest_discover_tests(insmos_core_tests
       DISCOVERY_MODE PRE_TEST
       PROPERTIES SKIP_REGULAR_EXPRESSION "\\[  SKIPPED \\]")
-    # Same target name as catkin's, so `cmake --build <dir> --target tests` works in both modes.
-    add_custom_target(tests DEPENDS insmos_core_tests)
+  endif()
+  if(INSMOS_NN_TEST_SOURCES)
+    add_executable(insmos_nn_tests ${INSMOS_NN_TEST_SOURCES} ${INSMOS_TEST_MAIN})
+    target_link_libraries(insmos_nn_tests GTest::gtest)
+    insmos_configure_tests(insmos_nn_tests insmos_nn)
+    gtest_discover_tests(insmos_nn_tests
+      DISCOVERY_MODE PRE_TEST
+      PROPERTIES SKIP_REGULAR_EXPRESSION "\\[  SKIPPED \\]")
+  endif()
+  # Same target name as catkin's, so `cmake --build <dir> --target tests` works in both modes.
+  set(INSMOS_TEST_TARGETS "")
+  foreach(target insmos_core_tests insmos_nn_tests)
+    if(TARGET ${target})
+      list(APPEND INSMOS_TEST_TARGETS ${target})
+    endif()
+  endforeach()
+  if(INSMOS_TEST_TARGETS)
+    add_custom_target(tests DEPENDS ${INSMOS_TEST_TARGETS})
   endif()
   add_test(NAME insmos_core_is_ros_free
     COMMAND ${CMAKE_COMMAND} -DROOT=${CMAKE_CURRENT_SOURCE_DIR} -P ${INSMOS_ROS_FREE_CHECK})
@@ -264,7 +312,7 @@ endif()
 
 # ---------------------------------------------------------------- install
 if(INSMOS_ROS)
-  install(TARGETS insmos_core ${INSMOS_ROS_TARGETS} ${INSMOS_TOOL_TARGETS}
+  install(TARGETS insmos_nn insmos_core ${INSMOS_ROS_TARGETS} ${INSMOS_TOOL_TARGETS}
     ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
     LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
     RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
@@ -278,7 +326,7 @@ if(INSMOS_ROS)
   endforeach()
 else()
   include(GNUInstallDirs)
-  install(TARGETS insmos_core ${INSMOS_TOOL_TARGETS}
+  install(TARGETS insmos_nn insmos_core ${INSMOS_TOOL_TARGETS}
     ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
     LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR}
     RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})

@@ -9,8 +9,8 @@
 #include <vector>
 
 #include "insmos/kitti_io.hpp"       // Box, PointsXYZI
-#include "insmos/sparse_tensor.hpp"  // FeatureMatrix
-#include "insmos/thread_pool.hpp"
+#include "insmos/nn/sparse_tensor.hpp"  // FeatureMatrix
+#include "insmos/nn/thread_pool.hpp"
 
 namespace insmos {
 

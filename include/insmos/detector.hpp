@@ -8,11 +8,11 @@
 #include <vector>
 
 #include "insmos/box_ops.hpp"
-#include "insmos/dense_conv.hpp"
+#include "insmos/nn/dense_conv.hpp"
 #include "insmos/model.hpp"
 #include "insmos/network.hpp"  // Logits, NetworkTrace
-#include "insmos/padded_conv.hpp"
-#include "insmos/sparse_conv.hpp"
+#include "insmos/nn/padded_conv.hpp"
+#include "insmos/nn/sparse_conv.hpp"
 
 namespace insmos {
 

@@ -10,8 +10,8 @@
 #include "insmos/box_ops.hpp"
 #include "insmos/model.hpp"
 #include "insmos/network.hpp"  // NetworkTrace
-#include "insmos/padded_conv.hpp"
-#include "insmos/sparse_conv.hpp"
+#include "insmos/nn/padded_conv.hpp"
+#include "insmos/nn/sparse_conv.hpp"
 
 namespace insmos {
 

@@ -17,10 +17,10 @@
 #include <string>
 #include <vector>
 
-#include "insmos/dense_conv.hpp"   // Conv2dWeight, ConvTranspose2dWeight
+#include "insmos/nn/dense_conv.hpp"   // Conv2dWeight, ConvTranspose2dWeight
 #include "insmos/segmenter.hpp"    // ModelInfo
-#include "insmos/sparse_conv.hpp"  // ConvWeight
-#include "insmos/sparse_tensor.hpp"  // Vec4i
+#include "insmos/nn/sparse_conv.hpp"  // ConvWeight
+#include "insmos/nn/sparse_tensor.hpp"  // Vec4i
 
 namespace insmos {
 

@@ -6,8 +6,8 @@
 #include <vector>
 
 #include "insmos/network.hpp"  // NetworkTrace
-#include "insmos/padded_conv.hpp"
-#include "insmos/sparse_conv.hpp"
+#include "insmos/nn/padded_conv.hpp"
+#include "insmos/nn/sparse_conv.hpp"
 
 namespace insmos {
 

@@ -14,10 +14,10 @@
 
 #include "insmos/box_ops.hpp"      // Detections
 #include "insmos/decision.hpp"     // Logits
-#include "insmos/dense_conv.hpp"   // DenseTensor
+#include "insmos/nn/dense_conv.hpp"   // DenseTensor
 #include "insmos/kitti_io.hpp"     // Box
 #include "insmos/scan_window.hpp"  // Window
-#include "insmos/sparse_tensor.hpp"
+#include "insmos/nn/sparse_tensor.hpp"
 
 namespace insmos {
 

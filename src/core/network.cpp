@@ -11,7 +11,7 @@
 #include "insmos/fusion.hpp"
 #include "insmos/model.hpp"
 #include "insmos/motion_net.hpp"
-#include "insmos/thread_pool.hpp"
+#include "insmos/nn/thread_pool.hpp"
 
 namespace insmos {
 

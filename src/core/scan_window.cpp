@@ -6,7 +6,7 @@
 #include <string>
 #include <unordered_set>
 
-#include "insmos/thread_pool.hpp"
+#include "insmos/nn/thread_pool.hpp"
 
 namespace insmos {
 

@@ -12,7 +12,7 @@
 #include "insmos/network.hpp"
 #include "insmos/refinement.hpp"
 #include "insmos/scan_window.hpp"
-#include "insmos/thread_pool.hpp"
+#include "insmos/nn/thread_pool.hpp"
 
 namespace insmos {
 

@@ -28,7 +28,7 @@
 
 #include "insmos/model.hpp"
 #include "insmos/network.hpp"
-#include "insmos/thread_pool.hpp"
+#include "insmos/nn/thread_pool.hpp"
 
 using namespace insmos;
 

@@ -15,7 +15,7 @@
 
 #include "insmos/model.hpp"
 #include "insmos/network.hpp"
-#include "insmos/thread_pool.hpp"
+#include "insmos/nn/thread_pool.hpp"
 
 namespace insmos {
 namespace {

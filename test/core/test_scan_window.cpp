@@ -8,7 +8,7 @@
 
 #include <gtest/gtest.h>
 
-#include "insmos/thread_pool.hpp"
+#include "insmos/nn/thread_pool.hpp"
 
 namespace insmos {
 namespace {

@@ -1,6 +1,6 @@
 """Sparse tensors and sparse convolutions in plain PyTorch: the reference semantics of the project.
 
-The C++ core (``src/core/sparse_conv.cpp``) reproduces exactly what is written here; the rules are
+The C++ core (``src/core/nn/sparse_conv.cpp``) reproduces exactly what is written here; the rules are
 restated in ``docs/SPARSE_CONV.md``. In short:
 
 * A sparse tensor is a set of integer sites ``coords`` (N, 1 + D) — batch index, then D spatial (and

@@ -1,5 +1,5 @@
 // Coordinate sets, their hash, strided output sites and kernel maps (docs/SPARSE_CONV.md).
-#include "insmos/sparse_tensor.hpp"
+#include "insmos/nn/sparse_tensor.hpp"
 
 #include <algorithm>
 #include <limits>

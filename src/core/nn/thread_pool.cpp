@@ -1,4 +1,4 @@
-#include "insmos/thread_pool.hpp"
+#include "insmos/nn/thread_pool.hpp"
 
 #include <algorithm>
 

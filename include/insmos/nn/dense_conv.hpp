@@ -11,7 +11,7 @@
 #include <cstdint>
 #include <vector>
 
-#include "insmos/thread_pool.hpp"
+#include "insmos/nn/thread_pool.hpp"
 
 namespace insmos {
 

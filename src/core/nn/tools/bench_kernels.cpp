@@ -19,11 +19,11 @@
 #include <string>
 #include <vector>
 
-#include "insmos/dense_conv.hpp"
-#include "insmos/kernel_isa.hpp"
-#include "insmos/sparse_conv.hpp"
-#include "insmos/sparse_tensor.hpp"
-#include "insmos/thread_pool.hpp"
+#include "insmos/nn/dense_conv.hpp"
+#include "insmos/nn/kernel_isa.hpp"
+#include "insmos/nn/sparse_conv.hpp"
+#include "insmos/nn/sparse_tensor.hpp"
+#include "insmos/nn/thread_pool.hpp"
 
 using namespace insmos;
 

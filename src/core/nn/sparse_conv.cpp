@@ -16,7 +16,7 @@
 // that have it. It uses GCC/Clang vector extensions and no Eigen, so no Eigen symbol is ever
 // compiled for a foreign target. The Eigen-based alternatives (kTilesEigen, kTapGemm) are kept
 // for comparison and for c_out that is not a multiple of 8.
-#include "insmos/sparse_conv.hpp"
+#include "insmos/nn/sparse_conv.hpp"
 
 #include <algorithm>
 #include <atomic>
@@ -25,7 +25,7 @@
 #include <stdexcept>
 #include <string>
 
-#include "insmos/kernel_isa.hpp"
+#include "insmos/nn/kernel_isa.hpp"
 #include "simd_kernels.hpp"
 
 namespace insmos {

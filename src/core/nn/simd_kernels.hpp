@@ -6,7 +6,7 @@
 
 #include <cstdint>
 
-#include "insmos/sparse_tensor.hpp"  // KernelPair
+#include "insmos/nn/sparse_tensor.hpp"  // KernelPair
 
 #define INSMOS_INLINE inline __attribute__((always_inline))
 

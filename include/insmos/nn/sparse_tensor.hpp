@@ -30,7 +30,7 @@
 #include <tuple>
 #include <vector>
 
-#include "insmos/thread_pool.hpp"
+#include "insmos/nn/thread_pool.hpp"
 
 namespace insmos {
 

@@ -6,9 +6,9 @@
 #include <random>
 #include <vector>
 
-#include "insmos/dense_conv.hpp"
-#include "insmos/kernel_isa.hpp"
-#include "insmos/thread_pool.hpp"
+#include "insmos/nn/dense_conv.hpp"
+#include "insmos/nn/kernel_isa.hpp"
+#include "insmos/nn/thread_pool.hpp"
 
 namespace insmos {
 namespace {

@@ -11,7 +11,7 @@
 // conv_transpose2d (kernel = stride): every output pixel gets exactly one tap, out[co][ky·y + dy]
 // [kx·x + dx] = Σ_ci W[ci][co][dy][dx] · x[ci][y][x] + b: per block of input pixels and tap, one
 // GEMM W_tapᵀ (c_out × c_in) · x[:, block], scattered to the output with the epilogue.
-#include "insmos/dense_conv.hpp"
+#include "insmos/nn/dense_conv.hpp"
 
 #include <algorithm>
 #include <cmath>
@@ -19,7 +19,7 @@
 #include <stdexcept>
 #include <string>
 
-#include "insmos/kernel_isa.hpp"
+#include "insmos/nn/kernel_isa.hpp"
 #include "simd_kernels.hpp"
 
 namespace insmos {

@@ -1,5 +1,5 @@
 // Sparse layers on the fast micro-kernel for any output width (include/insmos/padded_conv.hpp).
-#include "insmos/padded_conv.hpp"
+#include "insmos/nn/padded_conv.hpp"
 
 #include <stdexcept>
 

@@ -11,7 +11,7 @@
 #include <initializer_list>
 #include <vector>
 
-#include "insmos/sparse_tensor.hpp"
+#include "insmos/nn/sparse_tensor.hpp"
 
 namespace insmos {
 

@@ -7,7 +7,7 @@
 // c_out is already a multiple of 8 call the kernels directly. ROS-free. docs/NETWORK_CPP.md.
 #pragma once
 
-#include "insmos/sparse_conv.hpp"
+#include "insmos/nn/sparse_conv.hpp"
 
 namespace insmos {
 
