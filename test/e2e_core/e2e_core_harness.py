@@ -57,7 +57,7 @@ def make_lively_model(out_json: Path, config: str = "tiny", seed: int = 0) -> Pa
     sys.path.insert(0, str(REPO / "training"))
     from insmos_train.config import load_config
     from insmos_train.export import export_model
-    from insmos_train.model import InsMOS
+    from insmos_train.network import InsMOS
 
     torch.manual_seed(seed)
     model = InsMOS(load_config(config)).eval()

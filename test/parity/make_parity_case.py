@@ -35,7 +35,7 @@ sys.path.insert(0, str(REPO / "training"))
 from insmos_train.config import load_config  # noqa: E402
 from insmos_train.data.kitti import Sequence  # noqa: E402
 from insmos_train.export import export_model  # noqa: E402
-from insmos_train.model import InsMOS  # noqa: E402
+from insmos_train.network import InsMOS  # noqa: E402
 from insmos_train.scan_window import ScanWindow, collate, sample_tensors, stack_window  # noqa: E402
 
 

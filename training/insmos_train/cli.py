@@ -9,7 +9,7 @@ from pathlib import Path
 
 
 def _simulate(args) -> int:
-    from .data import simulate
+    from .sim import simulate
 
     t0 = time.perf_counter()
     seq_dir = simulate.simulate_sequence(args.out, sequence=args.sequence, scans=args.scans, seed=args.seed,
@@ -92,7 +92,7 @@ def _init(args) -> int:
 
     from .config import load_config
     from .export import export_model
-    from .model import InsMOS
+    from .network import InsMOS
 
     torch.manual_seed(args.seed)
     model = InsMOS(load_config(args.config, args.set)).eval()
@@ -126,7 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     try:
-        from .data.simulate import SCENARIOS, SENSORS
+        from .sim.simulate import SCENARIOS, SENSORS
     except ImportError:  # the simulator module is optional for every other command
         SCENARIOS = SENSORS = None
 

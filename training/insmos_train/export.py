@@ -24,7 +24,7 @@ import torch
 from safetensors.torch import load_file, save_file
 
 from .detector import BN_EPS as DETECTOR_BN_EPS
-from .model import InsMOS
+from .network import InsMOS
 from .motion_net import BN_EPS as MOTION_BN_EPS
 
 FORMAT = "insmos-model"

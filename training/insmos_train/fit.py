@@ -23,7 +23,7 @@ from .dataset import WindowDataset
 from .export import _unwrap, load_checkpoint, save_checkpoint
 from .losses import total_loss
 from .metrics import MovingIoU
-from .model import InsMOS, count_parameters, moving_label
+from .network import InsMOS, count_parameters, moving_label
 from .scan_window import collate
 
 

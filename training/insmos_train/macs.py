@@ -12,7 +12,7 @@ from torch import nn
 
 from .config import load_config
 from .dataset import WindowDataset
-from .model import InsMOS, count_parameters
+from .network import InsMOS, count_parameters
 from .scan_window import collate
 from .sparse import SparseConv, SparseLinear
 

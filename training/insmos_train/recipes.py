@@ -41,7 +41,7 @@ RECIPES = {
 
 
 def _make(job) -> str:
-    from .data.simulate import simulate_sequence
+    from .sim.simulate import simulate_sequence
 
     root, split, (seq, scenario, seed, scans, sensor) = job
     params = dict(sequence=seq, scenario=scenario, seed=seed, scans=scans, sensor=sensor)

@@ -1,19 +1,13 @@
 """``train.py report``: the tables and pictures of docs/RESULTS.md, regenerated from models and data.
 
 Every number in the report comes from running the models here: Python predictions
-(``predict_sequence``), C++ predictions (``insmos_offline``, when built), and ``evaluate``.
-Predictions are cached under ``--work`` by (model file, sequence, engine, the code that ran it:
-the ``insmos_train`` sources or the ``insmos_offline`` binary), so a rerun only computes what
-changed, and a change of the code (the refinement, say) is never answered from an older run.
+(``predict_sequence``), C++ predictions (``insmos_offline``, when built), and ``evaluate``. The
+running and the cache of predictions are report_runs.py; this module writes the page.
 """
 from __future__ import annotations
 
-import ast
 import datetime
-import functools
-import hashlib
 import json
-import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -21,9 +15,8 @@ import numpy as np
 from .data.boxes import CLASS_NAMES, points_in_boxes, read_boxes
 from .data.kitti import Sequence, mos_class, read_label
 from .decision import Decision
-from .evaluate import counted_scans, evaluate, label_folder
-from .export import export_model, load_any
-from .predict import predict_sequence
+from .evaluate import evaluate
+from .report_runs import engine_run, labelled_predictions, predictions
 
 ABLATION_ROWS = [  # (run folder name, description); the paper's Table IV
     ("ablation_motion_only", "MotionNet only"),
@@ -33,81 +26,6 @@ ABLATION_ROWS = [  # (run folder name, description); the paper's Table IV
     ("ablation_n5", "4 instance layers, N = 5"),
     ("ablation_dt02", "4 instance layers, Δt = 0.2 s"),
 ]
-
-
-def _key(*parts) -> str:
-    return hashlib.sha256("|".join(str(p) for p in parts).encode()).hexdigest()[:16]
-
-
-def _model_stamp(model) -> str:
-    p = Path(model)
-    return f"{p.resolve()}:{p.stat().st_mtime_ns}"
-
-
-def _inference_sources() -> list[Path]:
-    """predict.py and every insmos_train module it imports, directly or not (the relative imports
-    of the package, read with ast), and the native kernel's source: what a prediction runs."""
-    package = Path(__file__).resolve().parent
-    seen, todo = set(), [package / "predict.py"]
-    while todo:
-        f = todo.pop()
-        if f in seen or not f.exists():
-            continue
-        seen.add(f)
-        for node in ast.walk(ast.parse(f.read_text())):
-            if isinstance(node, ast.ImportFrom) and node.level:
-                base = f.parent
-                for _ in range(node.level - 1):
-                    base = base.parent
-                stem = base.joinpath(*node.module.split(".")) if node.module else base
-                todo += [stem.with_suffix(".py"), stem / "__init__.py"]
-                todo += [stem / f"{a.name}.py" for a in node.names]  # `from . import x`
-    return sorted(seen) + sorted(package.glob("*.cpp"))
-
-
-@functools.lru_cache(maxsize=None)
-def _python_code_stamp() -> str:
-    """A hash of the sources a Python prediction runs (edits elsewhere, report.py say, keep the cache)."""
-    h = hashlib.sha256()
-    for f in _inference_sources():
-        h.update(f.name.encode() + f.read_bytes())
-    return h.hexdigest()[:16]
-
-
-def _code_stamp(engine: str, offline) -> str:
-    if engine == "python":
-        return _python_code_stamp()
-    st = Path(offline).resolve().stat()
-    return f"{Path(offline).resolve()}:{st.st_mtime_ns}:{st.st_size}"
-
-
-def predictions(model, sequence, work: Path, refine=True, engine="python", offline=None, last=None) -> Path:
-    """Folder with predictions/ (and boxes/) of a model on a sequence (computed once).
-
-    Both engines write the labels before refinement in the same pass (``network/``), so asking
-    for refine=False after refine=True (or the other way round) costs nothing more.
-    """
-    out = work / "predictions" / _key(_model_stamp(model), Path(sequence).resolve(), engine + "+network", last,
-                                      _code_stamp(engine, offline))
-    if not (out / "timing.json").exists():
-        if engine == "python":
-            predict_sequence(model, sequence, out, refine=True, last=last, progress=False, network_dir=out / "network")
-        else:
-            cmd = [str(offline), "--model", str(model), "--sequence", str(sequence), "--out", str(out),
-                   "--network-out", str(out / "network"), "--quiet"]
-            if last is not None:
-                cmd += ["--last", str(last)]
-            subprocess.run(cmd, check=True, capture_output=True, text=True)
-    return out if refine else out / "network"
-
-
-def exported(checkpoint, work: Path) -> Path:
-    """The C++ core loads exported models only: checkpoint -> WORK/models/<key>.json (once)."""
-    out = work / "models" / f"{_key(_model_stamp(checkpoint))}.json"
-    if not out.exists():
-        out.parent.mkdir(parents=True, exist_ok=True)
-        export_model(load_any(checkpoint), out)
-    return out
 
 
 def _fmt(v, digits=3) -> str:
@@ -121,10 +39,6 @@ def _merged_iou(results: list[dict]) -> float:
     return tp / max(tp + fp + fn, 1)
 
 
-def _timing(folder: Path) -> float:
-    return json.loads((folder / "timing.json").read_text()).get("median_total_ms") or float("nan")
-
-
 def test_table(model, sequences, work, offline, last=None, first=0) -> tuple[str, dict]:
     rows, merged = [], {"python": [], "cpp": [], "python_norefine": []}
     for seq in sequences:
@@ -134,7 +48,7 @@ def test_table(model, sequences, work, offline, last=None, first=0) -> tuple[str
         merged["python_norefine"].append(py_raw)
         cpp = None
         if offline:
-            cpp = evaluate(predictions(sequence=seq, work=work, last=last, **_engine(model, work, offline)), seq, first)
+            cpp = evaluate(predictions(sequence=seq, work=work, last=last, **engine_run(model, work, offline)), seq, first)
             merged["cpp"].append(cpp)
         name = Path(seq).name
         rows.append(f"| {name} ({_scenario(seq)}) | {py['scans']} | {_fmt(py_raw['moving_iou'])} | "
@@ -173,17 +87,6 @@ POINT_GROUPS = [
 ]
 
 
-def _labelled_predictions(model, sequences, work, last=None, first=0):
-    """Yields (sequence, scan index, network moving mask, refined moving mask) for every counted
-    scan of the cached Python predictions."""
-    for seq_dir in sequences:
-        seq = Sequence(seq_dir)
-        refined, network = predictions(model, seq_dir, work, last=last), predictions(model, seq_dir, work, refine=False, last=last)
-        for frame, i in counted_scans(label_folder(refined), seq, first):
-            yield seq, i, *(mos_class(read_label(folder / "predictions" / f"{frame}.label")[0]) == 2
-                            for folder in (network, refined))
-
-
 def _share(part, n) -> str:
     return _fmt(part / n if n else float("nan"), 2)
 
@@ -201,7 +104,7 @@ def moving_share_table(model, sequences, work, last=None, first=0) -> str:
     lookup = np.full(1 << 16, len(groups) - 1, np.int64)
     for g, (_, ids) in enumerate(POINT_GROUPS):
         lookup[list(ids)] = g
-    for seq, i, network, refined in _labelled_predictions(model, sequences, work, last, first):
+    for seq, i, network, refined in labelled_predictions(model, sequences, work, last, first):
         group = lookup[seq.labels(i)[0]]  # predictions cover every point of the scan
         for column, moving in ((1, network), (2, refined)):
             counts[:, column] += np.bincount(group[moving], minlength=len(groups))
@@ -244,7 +147,7 @@ def speed_table(model, sequences, work, last=None, first=0) -> str:
     names = [f"{lo:g}–{hi:g} m/s" if np.isfinite(hi) else f"over {lo:g} m/s"
              for lo, hi in zip((0.0,) + SPEED_BANDS[:-1], SPEED_BANDS)] + ["no box or no speed"]
     counts = np.zeros((len(names), 3), np.int64)
-    for seq, i, network, refined in _labelled_predictions(model, sequences, work, last, first):
+    for seq, i, network, refined in labelled_predictions(model, sequences, work, last, first):
         truth = seq.mos_labels(i) == 2
         boxes, speeds = moving_box_speeds(seq, i)
         owner = points_in_boxes(seq.scan(i)[truth, :3], boxes, 0.03)
@@ -269,7 +172,7 @@ def distance_table(model, sequences, work, last=None, first=0) -> str:
              for lo, hi in zip((0.0,) + DISTANCE_BANDS[:-1], DISTANCE_BANDS)]
     parked_ids = np.array(POINT_GROUPS[0][1])
     counts = np.zeros((2, len(names), 3), np.int64)  # (parked car, moving) x band x (points, network, refined)
-    for seq, i, network, refined in _labelled_predictions(model, sequences, work, last, first):
+    for seq, i, network, refined in labelled_predictions(model, sequences, work, last, first):
         band = np.searchsorted(DISTANCE_BANDS, np.linalg.norm(seq.scan(i)[:, :2], axis=1), side="right")
         for row, members in enumerate((np.isin(seq.labels(i)[0], parked_ids), seq.mos_labels(i) == 2)):
             for column, chosen in enumerate((members, members & network, members & refined)):
@@ -290,19 +193,11 @@ def _scenario(seq) -> str:
     return "real"
 
 
-def _engine(model, work, offline) -> dict:
-    """Where the C++ core is built, the long evaluations run on it (it gives the Python labels,
-    test/e2e_core), on an exported copy of the model."""
-    if offline:
-        return dict(model=exported(model, work) if str(model).endswith(".pt") else model, engine="cpp", offline=offline)
-    return dict(model=model, engine="python")
-
-
 def sequences_table(model, sequences, work, offline=None, last=None, first=0, pooled=False) -> str:
     """Per sequence (and with ``pooled`` over all of them) the moving IoU, on the C++ core where built:
     the other sensors' sequences and the test2 split."""
     lines = ["| test sequence | sensor, scenario | scans | moving IoU (+ refinement) | network only |", "|---|---|---|---|---|"]
-    run = _engine(model, work, offline)
+    run = engine_run(model, work, offline)
     refined, network = [], []
     for seq in sequences:
         r = evaluate(predictions(sequence=seq, work=work, last=last, **run), seq, first)
@@ -335,7 +230,7 @@ def ablation_table(runs_root: Path, sequences, work, last, offline=None, first=0
         if not ckpt.exists():
             lines.append(f"| {description} | not trained | | | |")
             continue
-        run = _engine(ckpt, work, offline)
+        run = engine_run(ckpt, work, offline)
         raw = [evaluate(predictions(sequence=s, work=work, refine=False, last=last, **run), s, first) for s in sequences]
         ref = [evaluate(predictions(sequence=s, work=work, refine=True, last=last, **run), s, first) for s in sequences]
         lines.append(f"| {description} | {_budget(runs_root / folder)} | {_fmt(_merged_iou(raw))} | {_fmt(_merged_iou(ref))} |")
@@ -346,7 +241,7 @@ def real_kitti_section(model, seq_dir, work, figures: Path, offline=None) -> str
     """What the model predicts on the real scans: IoU on the labelled ones, boxes found."""
     if not Path(seq_dir).is_dir():
         return "The real scans (`../shared/data`) were not found; nothing to report."
-    out = predictions(sequence=seq_dir, work=work, **_engine(model, work, offline))
+    out = predictions(sequence=seq_dir, work=work, **engine_run(model, work, offline))
     seq = Sequence(seq_dir)
     lines = ["| scan | points | predicted moving | true moving | TP | moving IoU | boxes (Car / Ped / Cyc; moving) |",
              "|---|---|---|---|---|---|---|"]

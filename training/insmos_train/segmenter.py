@@ -9,7 +9,7 @@ import torch
 
 from .data.boxes import points_in_boxes
 from .decision import Decision, head_probability
-from .model import InsMOS
+from .network import InsMOS
 from .refinement import Refiner
 from .scan_window import ScanWindow, sample_tensors, stack_window, collate
 

@@ -31,7 +31,7 @@ def kitti_single_frame():
 @pytest.fixture(scope="session")
 def sim_vlp16(tmp_path_factory):
     """A 16-scan urban vlp16 sequence (fast to make and to run a network on)."""
-    from insmos_train.data.simulate import simulate_sequence
+    from insmos_train.sim.simulate import simulate_sequence
 
     root = tmp_path_factory.mktemp("sim_vlp16")
     return Path(simulate_sequence(root, sequence="00", scans=16, seed=5, sensor="vlp16", scenario="urban", progress=False))

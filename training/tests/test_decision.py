@@ -9,7 +9,7 @@ from insmos_train.calibrate import ALPHA_STATICS, BETA0S, HEAD_WEIGHTS, THRESHOL
 from insmos_train.decision import Decision
 from insmos_train.evaluate import evaluate
 from insmos_train.export import export_model, load_exported
-from insmos_train.model import InsMOS
+from insmos_train.network import InsMOS
 from insmos_train.predict import predict_sequence
 from insmos_train.segmenter import Segmenter
 from insmos_train.data.kitti import Sequence

@@ -10,7 +10,7 @@ from insmos_train.config import load_config
 from insmos_train.dataset import WindowDataset
 from insmos_train.export import export_model, load_exported, write_fixtures
 from insmos_train.losses import detection_targets, total_loss
-from insmos_train.model import InsMOS
+from insmos_train.network import InsMOS
 from insmos_train.scan_window import collate
 from insmos_train.segmenter import Segmenter
 

@@ -9,7 +9,7 @@ import torch
 from insmos_train.data.kitti import Sequence, read_label
 from insmos_train.export import export_model
 from insmos_train.fit import fit
-from insmos_train.model import InsMOS
+from insmos_train.network import InsMOS
 from insmos_train.predict import predict_sequence
 from insmos_train.data.boxes import CAR, PEDESTRIAN, write_boxes
 from insmos_train.report import moving_box_speeds, write_report
@@ -95,15 +95,15 @@ def test_moving_box_speeds_are_world_displacements_over_time(tmp_path, sim_vlp16
 
 def test_the_prediction_cache_is_keyed_by_the_code_that_ran(tmp_path, monkeypatch):
     """A rebuilt insmos_offline or edited insmos_train sources never answer from an older run."""
-    from insmos_train import report
+    from insmos_train import report_runs as report
 
     binary = tmp_path / "insmos_offline"
     binary.write_bytes(b"one")
-    before = report._code_stamp("cpp", binary)
+    before = report.code_stamp("cpp", binary)
     binary.write_bytes(b"rebuilt")
-    assert report._code_stamp("cpp", binary) != before
-    assert report._code_stamp("python", None) == report._python_code_stamp()
-    sources = {p.name for p in report._inference_sources()}
+    assert report.code_stamp("cpp", binary) != before
+    assert report.code_stamp("python", None) == report.python_code_stamp()
+    sources = {p.name for p in report.inference_sources()}
     assert {"predict.py", "segmenter.py", "refinement.py", "decision.py", "sparse.py", "kitti.py"} <= sources
     assert not {"report.py", "recipes.py", "calibrate.py", "fit.py"} & sources  # editing these keeps the cache
     # predictions() is asked for a folder that exists only under the other code stamp: it must run.
@@ -111,10 +111,10 @@ def test_the_prediction_cache_is_keyed_by_the_code_that_ran(tmp_path, monkeypatc
     monkeypatch.setattr(report, "predict_sequence", lambda *a, **k: calls.append(a))
     model = tmp_path / "m.json"
     model.write_text("{}")
-    monkeypatch.setattr(report, "_python_code_stamp", lambda: "old")
+    monkeypatch.setattr(report, "python_code_stamp", lambda: "old")
     old = report.predictions(model, tmp_path, tmp_path / "work")
     old.mkdir(parents=True)
     (old / "timing.json").write_text("{}")
     assert report.predictions(model, tmp_path, tmp_path / "work") == old and len(calls) == 1  # cached
-    monkeypatch.setattr(report, "_python_code_stamp", lambda: "new")
+    monkeypatch.setattr(report, "python_code_stamp", lambda: "new")
     assert report.predictions(model, tmp_path, tmp_path / "work") != old and len(calls) == 2

@@ -9,7 +9,7 @@ import pytest
 
 from insmos_train.data import kitti
 from insmos_train.data.boxes import CAR, CLASS_NAMES, points_in_boxes
-from insmos_train.data.simulate import SCENARIOS, SENSORS, simulate_sequence
+from insmos_train.sim.simulate import SCENARIOS, SENSORS, simulate_sequence
 
 MOVING_IDS = (252, 253, 254)
 MOVABLE_STATIC_IDS = (10, 11, 30, 31)

@@ -12,7 +12,7 @@ import torch
 from insmos_train.dataset import WindowDataset, moving_share
 from insmos_train.export import load_checkpoint
 from insmos_train.fit import fit, warm_start
-from insmos_train.model import InsMOS
+from insmos_train.network import InsMOS
 
 TRAIN_PY = Path(__file__).resolve().parents[1] / "train.py"
 

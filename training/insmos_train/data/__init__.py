@@ -1,1 +1,1 @@
-"""Data: SemanticKITTI readers, the LiDAR simulator, boxes, windows."""
+"""Data: SemanticKITTI readers and writers, boxes (the simulator is insmos_train/sim/)."""

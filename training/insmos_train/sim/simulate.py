@@ -10,9 +10,9 @@ among them), runs the traffic at 20 Hz, and ray-casts one scan every 0.1 s from 
                            poses.txt calib.txt times.txt
 
 Random streams are keyed by (seed, purpose[, scan]) so the output is byte-identical for the same
-arguments. The pieces live in sim_sensors (profiles), sim_geometry (paths), sim_world (ground,
-labels), sim_objects (shapes), sim_raycast (culling and intersections), sim_traffic (motion) and
-sim_scenes (scenarios). docs/SIMULATOR.md describes what is simulated.
+arguments. The pieces live beside it in insmos_train/sim/: sensors (profiles), geometry (paths),
+world (ground, labels), objects (shapes), raycast (culling and intersections), traffic (motion)
+and scenes (scenarios). docs/SIMULATOR.md describes what is simulated.
 """
 from __future__ import annotations
 
@@ -23,15 +23,15 @@ from pathlib import Path as FsPath
 
 import numpy as np
 
-from . import boxes as box_io
-from . import kitti
-from .sim_geometry import pose_matrix, rot_z
-from .sim_objects import car_parts, cyclist_parts, person_parts
-from .sim_raycast import PartSet, RangeImage, cast_parts
-from .sim_scenes import SCENARIO_BUILDERS, SCENARIOS
-from .sim_sensors import PROFILES, SENSORS, LidarProfile, get_profile
-from .sim_traffic import CYCLIST, PEDESTRIAN, simulate_traffic
-from .sim_world import (BICYCLIST, CAR, MOVING_ID, OUTLIER, PERSON, UNLABELED, World)
+from ..data import boxes as box_io
+from ..data import kitti
+from .geometry import pose_matrix, rot_z
+from .objects import car_parts, cyclist_parts, person_parts
+from .raycast import PartSet, RangeImage, cast_parts
+from .scenes import SCENARIO_BUILDERS, SCENARIOS
+from .sensors import PROFILES, SENSORS, LidarProfile, get_profile
+from .traffic import CYCLIST, PEDESTRIAN, simulate_traffic
+from .world import (BICYCLIST, CAR, MOVING_ID, OUTLIER, PERSON, UNLABELED, World)
 
 __all__ = ["simulate_sequence", "SENSORS", "SCENARIOS", "PROFILES", "SCAN_PERIOD"]
 

@@ -1,5 +1,8 @@
 """The whole InsMOS network: MotionNet -> instance detection -> upsample fusion -> per-point logits.
 
+(``network.py`` beside the C++ ``network.hpp``; "model" on both sides means the exported file,
+``export.py`` here, ``model.hpp`` there.)
+
 Input batch (built by ``scan_window.collate``)::
 
     coords4d       (V, 5) int64   unique 4D voxels [batch, x, y, z, t] of the aligned windows

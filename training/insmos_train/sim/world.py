@@ -13,8 +13,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .sim_geometry import Path
-from .sim_raycast import PartSet, RangeImage
+from .geometry import Path
+from .raycast import PartSet, RangeImage
 
 # SemanticKITTI ids used by the simulator.
 UNLABELED, OUTLIER = 0, 1

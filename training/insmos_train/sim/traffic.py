@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .sim_geometry import Path
+from .geometry import Path
 
 VEHICLE, PEDESTRIAN, CYCLIST = "vehicle", "pedestrian", "cyclist"
 MIN_SPEED = 0.05  # below this an agent is at rest

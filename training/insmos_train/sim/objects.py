@@ -11,9 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .sim_geometry import rot_x, rot_y, rot_z
-from .sim_raycast import BOX, CYLINDER, ELLIPSOID, PartSet, make_parts
-from .sim_world import BUILDING, FENCE, POLE, TRAFFIC_SIGN, TRUNK, VEGETATION
+from .geometry import rot_x, rot_y, rot_z
+from .raycast import BOX, CYLINDER, ELLIPSOID, PartSet, make_parts
+from .world import BUILDING, FENCE, POLE, TRAFFIC_SIGN, TRUNK, VEGETATION
 
 _WHEEL_AXIS = rot_x(math.pi / 2)  # a cylinder's z axis turned onto the lateral (y) axis
 # Ground-truth boxes are as loose as annotated ones: this much beyond the object on each side and on

@@ -11,13 +11,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .sim_geometry import Path, rect_corners, rects_overlap, rot_z
-from .sim_objects import (BICYCLE_DIMS, CYCLIST_DIMS, bicycle_parts, building_parts, bush_parts, car_parts,
+from .geometry import Path, rect_corners, rects_overlap, rot_z
+from .objects import (BICYCLE_DIMS, CYCLIST_DIMS, bicycle_parts, building_parts, bush_parts, car_parts,
                           fence_parts, guardrail_parts, hedge_parts, person_box_dims, person_parts,
                           random_car_shape, sign_parts, street_light_parts, traffic_light_parts, tree_parts)
-from .sim_raycast import PartSet
-from .sim_traffic import CYCLIST, PEDESTRIAN, VEHICLE, Agent, SignalPlan, Source, StopRule
-from .sim_world import (BICYCLE, CAR, LANE_MARKING, OTHER_GROUND, PARKING, PERSON, SIDEWALK, TERRAIN,
+from .raycast import PartSet
+from .traffic import CYCLIST, PEDESTRIAN, VEHICLE, Agent, SignalPlan, Source, StopRule
+from .world import (BICYCLE, CAR, LANE_MARKING, OTHER_GROUND, PARKING, PERSON, SIDEWALK, TERRAIN,
                         Area, CrossSection, Road, StaticObject, World)
 
 ALL_RED = 4.0  # seconds between one road's green and the other's
@@ -54,7 +54,7 @@ class _Footprints:
 @dataclass
 class Scene:
     world: World
-    agents: list  # sim_traffic.Agent, the ego first
+    agents: list  # traffic.Agent, the ego first
     sources: list
     warmup: float = 20.0
 
