@@ -243,6 +243,9 @@ endif()
 message(STATUS "insmos core is ROS-free (${ROOT})")
 ]=])
 
+# No core header includes one above it (the layers are listed in the script).
+set(INSMOS_HEADER_LAYERS_CHECK ${CMAKE_CURRENT_SOURCE_DIR}/cmake/check_header_layers.cmake)
+
 if(INSMOS_ROS)
   if(CATKIN_ENABLE_TESTING AND INSMOS_TEST_SOURCES)
     catkin_add_gtest(insmos_core_tests ${INSMOS_TEST_SOURCES})
@@ -275,6 +278,8 @@ if(INSMOS_ROS)
   if(CATKIN_ENABLE_TESTING)
     add_test(NAME insmos_core_is_ros_free
       COMMAND ${CMAKE_COMMAND} -DROOT=${CMAKE_CURRENT_SOURCE_DIR} -P ${INSMOS_ROS_FREE_CHECK})
+    add_test(NAME insmos_header_layers
+      COMMAND ${CMAKE_COMMAND} -DROOT=${CMAKE_CURRENT_SOURCE_DIR} -P ${INSMOS_HEADER_LAYERS_CHECK})
   endif()
 elseif(INSMOS_BUILD_TESTS)
   enable_testing()
@@ -308,6 +313,8 @@ elseif(INSMOS_BUILD_TESTS)
   endif()
   add_test(NAME insmos_core_is_ros_free
     COMMAND ${CMAKE_COMMAND} -DROOT=${CMAKE_CURRENT_SOURCE_DIR} -P ${INSMOS_ROS_FREE_CHECK})
+  add_test(NAME insmos_header_layers
+    COMMAND ${CMAKE_COMMAND} -DROOT=${CMAKE_CURRENT_SOURCE_DIR} -P ${INSMOS_HEADER_LAYERS_CHECK})
 endif()
 
 # ---------------------------------------------------------------- install

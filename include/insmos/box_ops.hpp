@@ -8,9 +8,9 @@
 #include <cstdint>
 #include <vector>
 
-#include "insmos/kitti_io.hpp"       // Box, PointsXYZI
 #include "insmos/nn/sparse_tensor.hpp"  // FeatureMatrix
 #include "insmos/nn/thread_pool.hpp"
+#include "insmos/types.hpp"  // Box, PointsXYZI
 
 namespace insmos {
 

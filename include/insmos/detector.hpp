@@ -8,11 +8,12 @@
 #include <vector>
 
 #include "insmos/box_ops.hpp"
+#include "insmos/decision.hpp"  // Logits
 #include "insmos/nn/dense_conv.hpp"
 #include "insmos/model.hpp"
-#include "insmos/network.hpp"  // Logits, NetworkTrace
 #include "insmos/nn/padded_conv.hpp"
 #include "insmos/nn/sparse_conv.hpp"
+#include "insmos/trace.hpp"  // NetworkTrace, StageMarks
 
 namespace insmos {
 

@@ -9,9 +9,9 @@
 
 #include "insmos/box_ops.hpp"
 #include "insmos/model.hpp"
-#include "insmos/network.hpp"  // NetworkTrace
 #include "insmos/nn/padded_conv.hpp"
 #include "insmos/nn/sparse_conv.hpp"
+#include "insmos/trace.hpp"  // NetworkTrace, StageMarks
 
 namespace insmos {
 

@@ -17,10 +17,12 @@
 #include <string>
 #include <vector>
 
-#include "insmos/nn/dense_conv.hpp"   // Conv2dWeight, ConvTranspose2dWeight
-#include "insmos/segmenter.hpp"    // ModelInfo
-#include "insmos/nn/sparse_conv.hpp"  // ConvWeight
+#include "insmos/decision.hpp"          // DecisionConfig
+#include "insmos/nn/dense_conv.hpp"     // Conv2dWeight, ConvTranspose2dWeight
+#include "insmos/nn/sparse_conv.hpp"    // ConvWeight
 #include "insmos/nn/sparse_tensor.hpp"  // Vec4i
+#include "insmos/refinement.hpp"        // RefinementConfig
+#include "insmos/scan_window.hpp"       // WindowConfig
 
 namespace insmos {
 
@@ -113,6 +115,16 @@ class SafetensorsFile {
 };
 
 // ---------------------------------------------------------------- the model
+/// What the loaded model is (from NAME.json).
+struct ModelInfo {
+  std::string path;                       // the .json
+  std::string name;                       // config name ("lite", "paper", ...)
+  WindowConfig window;                    // N, delta_t, max_range the model was trained with
+  std::vector<std::string> class_names;   // detection classes, index = Box::cls
+  RefinementConfig refinement;            // the model's refinement defaults
+  DecisionConfig decision;                // how logits become moving labels (argmax if the model has none)
+};
+
 struct Tensor {
   std::vector<int64_t> shape;
   std::vector<float> data;

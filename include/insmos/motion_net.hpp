@@ -5,9 +5,9 @@
 #include <array>
 #include <vector>
 
-#include "insmos/network.hpp"  // NetworkTrace
 #include "insmos/nn/padded_conv.hpp"
 #include "insmos/nn/sparse_conv.hpp"
+#include "insmos/trace.hpp"  // NetworkTrace, StageMarks
 
 namespace insmos {
 

@@ -1,5 +1,5 @@
 // The InsMOS network in C++: MotionNet -> instance detection -> upsample fusion, from an exported
-// model (model.hpp). Mirrors training/insmos_train/model.py; the stage files are motion_net.hpp,
+// model (model.hpp). Mirrors training/insmos_train/network.py; the stage files are motion_net.hpp,
 // detector.hpp and fusion.hpp, the box geometry box_ops.hpp. ROS-free. docs/NETWORK_CPP.md.
 #pragma once
 
@@ -14,32 +14,14 @@
 
 #include "insmos/box_ops.hpp"      // Detections
 #include "insmos/decision.hpp"     // Logits
-#include "insmos/nn/dense_conv.hpp"   // DenseTensor
-#include "insmos/kitti_io.hpp"     // Box
 #include "insmos/scan_window.hpp"  // Window
-#include "insmos/nn/sparse_tensor.hpp"
+#include "insmos/trace.hpp"        // StageTimes, NetworkTrace
+#include "insmos/types.hpp"        // Box, PointsXYZI
 
 namespace insmos {
 
 class Model;       // model.hpp: the loaded NAME.json + NAME.safetensors
 class ThreadPool;  // thread_pool.hpp
-
-/// Milliseconds per stage, in run order; the entries are disjoint (they add up to the pass).
-using StageTimes = std::vector<std::pair<std::string, double>>;
-
-/// Stage boundaries: mark(name) appends the wall time (steady clock) and the process CPU time
-/// (all threads) since the previous mark (or the construction) to the lists given (either may
-/// be null).
-class StageMarks {
- public:
-  StageMarks(StageTimes* wall, StageTimes* cpu);
-  void mark(const std::string& name);
-  bool active() const { return wall_ || cpu_; }
-
- private:
-  StageTimes *wall_, *cpu_;
-  double last_wall_ = 0, last_cpu_ = 0;
-};
 
 /// What one forward pass gives for the current scan's valid points.
 struct NetworkOutput {
@@ -69,25 +51,6 @@ struct NetworkInput {
 /// Quantises the window like scan_window.quantize_4d (floor(p / voxel_size), the division in
 /// float32) and voxelises it (sparse.voxelize: sites in order of first appearance).
 NetworkInput make_network_input(const Window& window, double voxel_size, ThreadPool* pool = nullptr);
-
-/// Optional record of named intermediate tensors of one forward pass, for the parity tests. The
-/// names are those of training/insmos_train/export.py's fixtures: a sparse module output NAME is
-/// NAME.coords (int, rows × D, finest-grid units) + NAME.feats (rows × C); dense ones (C, H, W).
-struct TraceTensor {
-  std::vector<int64_t> shape;
-  std::vector<float> floats;   // for float tensors
-  std::vector<int32_t> ints;   // for integer tensors
-  bool is_int = false;
-};
-
-struct NetworkTrace {
-  std::map<std::string, TraceTensor> tensors;
-
-  void add_sparse(const std::string& name, const SparseTensor& x);
-  void add_matrix(const std::string& name, const float* data, int64_t rows, int64_t cols);
-  void add_dense(const std::string& name, const DenseTensor& x, int first_channel = 0, int channels = -1);
-  void add_ints(const std::string& name, std::vector<int32_t> values, std::vector<int64_t> shape);
-};
 
 class Network {
  public:

@@ -27,10 +27,24 @@
 #include <Eigen/Core>
 #include <Eigen/Geometry>
 
-#include "insmos/kitti_io.hpp"   // Box, PointsXYZI
-#include "insmos/segmenter.hpp"  // RefinementConfig
+#include "insmos/types.hpp"  // Box, PointsXYZI
 
 namespace insmos {
+
+/// Thresholds of the instance-based refinement (paper Alg. 1, DESIGN §5).
+struct RefinementConfig {
+  double alpha0 = 0.6;     // share of moving points that makes a box move
+  double alpha1 = 0.3;     // share of moving points that counts a car as moving (scene dynamics)
+  double beta0 = 1e-5;     // moving probability a car's points need in a highly dynamic scene
+  int beta1 = 5;           // more moving cars than this: the scene is highly dynamic
+  int theta0 = 5;          // past scans whose boxes are matched
+  int theta1 = 3;          // more matches with moving boxes than this: the box moves
+  double z_lift = 0.03;    // boxes are lifted this much (m) before taking their points
+  double match_xy = 1.0;   // |dx|, |dy| below this (m) for a match
+  double match_z = 0.5;    // |dz| below this (m)
+  double match_size = 0.3; // every size differs by less than this (m)
+  double alpha_static = 0.0;  // a box no rule moves with a smaller moving share is static (0: off, the paper)
+};
 
 /// Points as rows x, y, z (further columns ignored): a float scan or double coordinates.
 using PointsXYZd = Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor>;

@@ -14,11 +14,18 @@
 
 #include <Eigen/Geometry>
 
-#include "insmos/kitti_io.hpp"  // PointsXYZI
+#include "insmos/types.hpp"  // PointsXYZI
 
 namespace insmos {
 
 class ThreadPool;  // thread_pool.hpp
+
+/// The window's parameters: the `window` section of an exported model (ModelInfo::window).
+struct WindowConfig {
+  int n_scans = 10;          // window length N (>= 1)
+  double delta_t = 0.1;      // seconds between window scans (> 0)
+  double max_range = 150.0;  // points farther from their own sensor are not used (m, > 0)
+};
 
 /// The network's input for the newest scan: window points (current scan first, then j = 1, 2, ...)
 /// aligned into the current sensor frame, with their time coordinate -j.
@@ -42,7 +49,7 @@ PointsXYZI align_points(const PointsXYZI& points, const Eigen::Isometry3d& pose_
 class ScanWindow {
  public:
   /// n_scans >= 1, delta_t > 0, max_range > 0 (std::invalid_argument otherwise).
-  ScanWindow(int n_scans, double delta_t, double max_range);
+  explicit ScanWindow(const WindowConfig& config);
 
   /// Adds the newest scan; returns its per-point validity (1 = finite and within max_range).
   /// Resets the history first when stamp <= the previous stamp (then reset_count() grows).
@@ -57,8 +64,6 @@ class ScanWindow {
 
   void clear();
   int n_scans() const { return n_scans_; }
-  /// From the next push on (the horizon shrinks or grows then); n >= 1.
-  void set_n_scans(int n);
   double delta_t() const { return delta_t_; }
   double max_range() const { return max_range_; }
   long reset_count() const { return resets_; }

@@ -12,37 +12,11 @@
 
 #include <Eigen/Geometry>
 
-#include "insmos/decision.hpp"    // DecisionConfig
-#include "insmos/kitti_io.hpp"  // PointsXYZI, Box
+#include "insmos/model.hpp"       // ModelInfo
+#include "insmos/refinement.hpp"  // RefinementConfig
+#include "insmos/types.hpp"       // PointsXYZI, Box
 
 namespace insmos {
-
-/// Thresholds of the instance-based refinement (paper Alg. 1, DESIGN §5).
-struct RefinementConfig {
-  double alpha0 = 0.6;     // share of moving points that makes a box move
-  double alpha1 = 0.3;     // share of moving points that counts a car as moving (scene dynamics)
-  double beta0 = 1e-5;     // moving probability a car's points need in a highly dynamic scene
-  int beta1 = 5;           // more moving cars than this: the scene is highly dynamic
-  int theta0 = 5;          // past scans whose boxes are matched
-  int theta1 = 3;          // more matches with moving boxes than this: the box moves
-  double z_lift = 0.03;    // boxes are lifted this much (m) before taking their points
-  double match_xy = 1.0;   // |dx|, |dy| below this (m) for a match
-  double match_z = 0.5;    // |dz| below this (m)
-  double match_size = 0.3; // every size differs by less than this (m)
-  double alpha_static = 0.0;  // a box no rule moves with a smaller moving share is static (0: off, the paper)
-};
-
-/// What the loaded model is (from NAME.json).
-struct ModelInfo {
-  std::string path;                       // the .json
-  std::string name;                       // config name ("lite", "paper", ...)
-  int n_scans = 10;                       // window length N the model was trained with
-  double delta_t = 0.1;                   // seconds between window scans
-  double max_range = 150.0;               // points farther from their sensor are not used (m)
-  std::vector<std::string> class_names;   // detection classes, index = Box::cls
-  RefinementConfig refinement;            // the model's refinement defaults
-  DecisionConfig decision;                // how logits become moving labels (argmax if the model has none)
-};
 
 struct SegmenterConfig {
   std::string model_path;                 // NAME.json; NAME.safetensors beside it

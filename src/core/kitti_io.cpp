@@ -13,6 +13,8 @@
 
 namespace insmos {
 
+namespace fs = std::filesystem;
+
 static_assert(__BYTE_ORDER__ == __ORDER_LITTLE_ENDIAN__,
               "KITTI files are little-endian; this reader copies bytes as they are");
 static_assert(sizeof(float) == 4, "KITTI scans are float32");
@@ -363,23 +365,6 @@ void write_times(const fs::path& path, const std::vector<double>& times) {
 }
 
 // ---------------------------------------------------------------- boxes
-const char* class_name(ObjectClass cls) {
-  switch (cls) {
-    case ObjectClass::Car: return "Car";
-    case ObjectClass::Pedestrian: return "Pedestrian";
-    case ObjectClass::Cyclist: return "Cyclist";
-  }
-  return "?";
-}
-
-std::optional<ObjectClass> parse_class(std::string_view name) {
-  for (std::size_t k = 0; k < kNumObjectClasses; ++k) {
-    const auto cls = static_cast<ObjectClass>(k);
-    if (name == class_name(cls)) return cls;
-  }
-  return std::nullopt;
-}
-
 std::vector<Box> read_boxes(const fs::path& path) {
   std::vector<Box> boxes;
   for_each_line(path, [&](int line, std::string_view text, const auto& tokens) {

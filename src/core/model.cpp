@@ -411,9 +411,9 @@ Model::Model(const std::string& json_path) {
   info_.name = cfg.has("name") ? cfg.string("name") : path.stem().string();
   {
     const Fields win = cfg.section("window");
-    info_.n_scans = win.integer("n_scans", 1);
-    info_.delta_t = win.positive("delta_t");
-    info_.max_range = win.positive("max_range");
+    info_.window.n_scans = win.integer("n_scans", 1);
+    info_.window.delta_t = win.positive("delta_t");
+    info_.window.max_range = win.positive("max_range");
   }
   if (config_.detector.enabled) info_.class_names = config_.detector.classes;
   info_.refinement = parse_refinement(cfg.section("refinement"));

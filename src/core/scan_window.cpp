@@ -75,8 +75,10 @@ PointsXYZI align_points(const PointsXYZI& points, const Eigen::Isometry3d& pose_
   return out;
 }
 
-ScanWindow::ScanWindow(int n_scans, double delta_t, double max_range)
-    : n_scans_(n_scans), delta_t_(delta_t), max_range_(max_range) {
+ScanWindow::ScanWindow(const WindowConfig& config)
+    : n_scans_(config.n_scans), delta_t_(config.delta_t), max_range_(config.max_range) {
+  const int n_scans = config.n_scans;
+  const double delta_t = config.delta_t, max_range = config.max_range;
   if (n_scans < 1) throw std::invalid_argument("ScanWindow: n_scans must be >= 1, got " + std::to_string(n_scans));
   if (!(delta_t > 0) || !std::isfinite(delta_t)) {
     throw std::invalid_argument("ScanWindow: delta_t must be a positive number of seconds, got " +
@@ -85,11 +87,6 @@ ScanWindow::ScanWindow(int n_scans, double delta_t, double max_range)
   if (!(max_range > 0)) {
     throw std::invalid_argument("ScanWindow: max_range must be positive, got " + std::to_string(max_range));
   }
-}
-
-void ScanWindow::set_n_scans(int n) {
-  if (n < 1) throw std::invalid_argument("ScanWindow: n_scans must be >= 1, got " + std::to_string(n));
-  n_scans_ = n;
 }
 
 void ScanWindow::clear() { history_.clear(); }

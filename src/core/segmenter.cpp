@@ -24,9 +24,12 @@ double ms_since(Clock::time_point t) {
   return std::chrono::duration<double, std::milli>(Clock::now() - t).count();
 }
 
-int checked_n_scans(int n) {
-  if (n < 1) throw std::invalid_argument("Segmenter: n_scans must be >= 1, got " + std::to_string(n));
-  return n;
+// The model's window with SegmenterConfig::n_scans in place of its length.
+WindowConfig window_config(const SegmenterConfig& c, WindowConfig window) {
+  if (c.n_scans) window.n_scans = *c.n_scans;
+  if (window.n_scans < 1)
+    throw std::invalid_argument("Segmenter: n_scans must be >= 1, got " + std::to_string(window.n_scans));
+  return window;
 }
 
 }  // namespace
@@ -44,8 +47,7 @@ struct Segmenter::Impl {
         model(c.model_path),
         pool(c.num_threads),
         network(model, &pool),
-        window(checked_n_scans(c.n_scans.value_or(model.info().n_scans)), model.info().delta_t,
-               model.info().max_range),
+        window(window_config(c, model.info().window)),
         refiner(c.refinement.value_or(model.info().refinement)) {}
 };
 

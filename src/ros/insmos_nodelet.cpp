@@ -104,8 +104,8 @@ void InsMOSNodelet::load_model() {
   }
   const ModelInfo& info = segmenter_->model_info();
   NODELET_INFO("model '%s' (%s): window of %d scans every %.3f s, decision %s, refinement %s, %d threads",
-               info.path.c_str(), info.name.c_str(), settings_.segmenter.n_scans.value_or(info.n_scans),
-               info.delta_t, describe(info.decision).c_str(), settings_.segmenter.refine ? "on" : "off",
+               info.path.c_str(), info.name.c_str(), settings_.segmenter.n_scans.value_or(info.window.n_scans),
+               info.window.delta_t, describe(info.decision).c_str(), settings_.segmenter.refine ? "on" : "off",
                settings_.segmenter.num_threads);
 }
 

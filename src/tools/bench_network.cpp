@@ -66,8 +66,8 @@ int main(int argc, char** argv) {
     const KittiSequence seq = open_sequence(seq_path);
     if (scan < 0 || static_cast<size_t>(scan) >= seq.size()) throw std::runtime_error("--scan beyond the sequence");
     const ModelInfo& info = model.info();
-    ScanWindow sw(info.n_scans, info.delta_t, info.max_range);
-    for (int i = std::max(0, scan - 2 * info.n_scans); i <= scan; ++i)
+    ScanWindow sw(info.window);
+    for (int i = std::max(0, scan - 2 * info.window.n_scans); i <= scan; ++i)
       sw.push(read_scan(seq.scan_path(static_cast<size_t>(i))), seq.pose(static_cast<size_t>(i)), seq.time(static_cast<size_t>(i)));
     const Window window = sw.window();
     {

@@ -34,6 +34,7 @@
 #include "insmos/segmenter.hpp"
 
 using namespace insmos;
+namespace fs = std::filesystem;
 
 namespace {
 

@@ -15,6 +15,8 @@
 namespace insmos {
 namespace {
 
+namespace fs = std::filesystem;
+
 // ---------------------------------------------------------------- helpers
 class TempDir {
  public:

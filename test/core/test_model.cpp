@@ -144,9 +144,9 @@ TEST_F(ModelLoader, LoadsAValidModelAndFillsTheInfo) {
   const Model m(path);
   EXPECT_EQ(m.info().name, "unit");
   EXPECT_EQ(m.info().path, path);
-  EXPECT_EQ(m.info().n_scans, 3);
-  EXPECT_DOUBLE_EQ(m.info().delta_t, 0.1);
-  EXPECT_DOUBLE_EQ(m.info().max_range, 50.0);
+  EXPECT_EQ(m.info().window.n_scans, 3);
+  EXPECT_DOUBLE_EQ(m.info().window.delta_t, 0.1);
+  EXPECT_DOUBLE_EQ(m.info().window.max_range, 50.0);
   EXPECT_EQ(m.info().class_names, (std::vector<std::string>{"Car", "Pedestrian", "Cyclist"}));
   EXPECT_DOUBLE_EQ(m.info().refinement.match_size, 0.25);
   EXPECT_EQ(m.info().refinement.theta0, 5);

@@ -35,7 +35,7 @@ std::vector<float> first_x(const Window& w) {
 }
 
 TEST(ScanWindow, OnlineWindowPicksScansClosestToJDeltaTAgo) {
-  ScanWindow w(3, 0.1, 100);
+  ScanWindow w({3, 0.1, 100});
   for (int k = 0; k < 5; ++k) w.push(scan(static_cast<float>(k)), pose_x(0), 0.05 * k);  // a 20 Hz sensor
   const Window win = w.window();
   EXPECT_EQ(offsets(win), (std::vector<int>{0, 1, 2}));
@@ -45,14 +45,14 @@ TEST(ScanWindow, OnlineWindowPicksScansClosestToJDeltaTAgo) {
 }
 
 TEST(ScanWindow, MissingPastScansAreSkippedNotSubstituted) {
-  ScanWindow w(4, 0.1, 100);
+  ScanWindow w({4, 0.1, 100});
   w.push(scan(0), pose_x(0), 0.0);
   w.push(scan(1), pose_x(0), 0.3);  // 0.1 and 0.2 s ago are missing
   EXPECT_EQ(offsets(w.window()), (std::vector<int>{0, 3}));
 }
 
 TEST(ScanWindow, BackwardTimeJumpResetsTheHistory) {
-  ScanWindow w(3, 0.1, 100);
+  ScanWindow w({3, 0.1, 100});
   for (int k = 0; k < 3; ++k) w.push(scan(static_cast<float>(k)), pose_x(0), 10 + 0.1 * k);
   w.push(scan(9), pose_x(0), 5.0);  // a looped bag
   EXPECT_EQ(w.reset_count(), 1);
@@ -60,7 +60,7 @@ TEST(ScanWindow, BackwardTimeJumpResetsTheHistory) {
 }
 
 TEST(ScanWindow, PastScansAreAlignedIntoTheCurrentFrame) {
-  ScanWindow w(2, 0.1, 100);
+  ScanWindow w({2, 0.1, 100});
   PointsXYZI a(1, 4), b(1, 4);
   a << 10, 0, 0, 1;
   b << 7, 0, 0, 1;
@@ -77,7 +77,7 @@ TEST(ScanWindow, PastScansAreAlignedIntoTheCurrentFrame) {
 }
 
 TEST(ScanWindow, InvalidPointsNeverEnterTheWindow) {
-  ScanWindow w(2, 0.1, 50);
+  ScanWindow w({2, 0.1, 50});
   const float nan = std::numeric_limits<float>::quiet_NaN(), inf = std::numeric_limits<float>::infinity();
   PointsXYZI pts(5, 4);
   pts << 1, 1, 1, 0,  //
@@ -93,7 +93,7 @@ TEST(ScanWindow, InvalidPointsNeverEnterTheWindow) {
 TEST(ScanWindow, TimeCoordinateIsMinusJ) {
   // test_4d_quantisation_and_time_coordinate: the quantisation belongs to the network (Python's
   // quantize_4d); the window's part is the time coordinate and the order.
-  ScanWindow w(3, 0.1, 100);
+  ScanWindow w({3, 0.1, 100});
   PointsXYZI a(1, 4), b(2, 4);
   a << 1.0f, 0, 0, 0;
   b << 0.05f, -0.05f, 0.19f, 0, 0.5f, 0, 0, 0;
@@ -126,25 +126,21 @@ TEST(ScanWindow, RangeIsComparedInFloat32) {
 }
 
 TEST(ScanWindow, HorizonDropsOldScans) {
-  ScanWindow w(3, 0.1, 100);
+  ScanWindow w({3, 0.1, 100});
   for (int k = 0; k < 10; ++k) w.push(scan(static_cast<float>(k)), pose_x(0), 0.1 * k);
   // horizon = 2 * 0.1 + 0.05 = 0.25 s: stamps 0.7, 0.8, 0.9 remain
   EXPECT_EQ(w.stored_scans(), 3u);
   EXPECT_EQ(first_x(w.window()), (std::vector<float>{9.0f, 8.0f, 7.0f}));
-  w.set_n_scans(1);
-  w.push(scan(10), pose_x(0), 1.0);
-  EXPECT_EQ(w.stored_scans(), 1u);
-  EXPECT_EQ(offsets(w.window()), (std::vector<int>{0}));
 }
 
 TEST(ScanWindow, GapMustBeBelowHalfDeltaTAndTiesGoToTheOlderScan) {
   // Binary-exact stamps (delta_t = 0.5): target 1.5 for j = 1.
-  ScanWindow tie(2, 0.5, 100);
+  ScanWindow tie({2, 0.5, 100});
   tie.push(scan(1), pose_x(0), 1.375);
   tie.push(scan(2), pose_x(0), 1.625);  // both 0.125 from the target: the older one (strict <)
   tie.push(scan(3), pose_x(0), 2.0);
   EXPECT_EQ(first_x(tie.window()), (std::vector<float>{3.0f, 1.0f}));
-  ScanWindow edge(2, 0.5, 100);
+  ScanWindow edge({2, 0.5, 100});
   edge.push(scan(1), pose_x(0), 1.25);  // gap exactly delta_t / 2: not taken (but still stored:
   edge.push(scan(3), pose_x(0), 2.0);   // 2.0 - 1.25 = 0.75 <= the horizon 0.5 + 0.25)
   EXPECT_EQ(edge.stored_scans(), 2u);
@@ -152,7 +148,7 @@ TEST(ScanWindow, GapMustBeBelowHalfDeltaTAndTiesGoToTheOlderScan) {
 }
 
 TEST(ScanWindow, EqualStampIsAReset) {
-  ScanWindow w(3, 0.1, 100);
+  ScanWindow w({3, 0.1, 100});
   w.push(scan(0), pose_x(0), 1.0);
   w.push(scan(1), pose_x(0), 1.0);
   EXPECT_EQ(w.reset_count(), 1);
@@ -160,7 +156,7 @@ TEST(ScanWindow, EqualStampIsAReset) {
 }
 
 TEST(ScanWindow, EmptyBeforeFirstPushAndBadInputsRejected) {
-  ScanWindow w(3, 0.1, 100);
+  ScanWindow w({3, 0.1, 100});
   const Window empty = w.window();
   EXPECT_EQ(empty.scans, 0);
   EXPECT_EQ(empty.points.rows(), 0);
@@ -169,8 +165,8 @@ TEST(ScanWindow, EmptyBeforeFirstPushAndBadInputsRejected) {
   bad.translation().y() = std::numeric_limits<double>::infinity();
   EXPECT_THROW(w.push(scan(0), bad, 0.0), std::invalid_argument);
   EXPECT_EQ(w.stored_scans(), 0u);
-  EXPECT_THROW(ScanWindow(0, 0.1, 100), std::invalid_argument);
-  EXPECT_THROW(ScanWindow(3, 0.0, 100), std::invalid_argument);
+  EXPECT_THROW(ScanWindow({0, 0.1, 100}), std::invalid_argument);
+  EXPECT_THROW(ScanWindow({3, 0.0, 100}), std::invalid_argument);
 }
 
 TEST(ScanWindow, AlignmentUsesTheGeneralInverseAndDoesNotDependOnThreads) {

@@ -10,6 +10,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstdlib>
+#include <filesystem>
 #include <limits>
 #include <random>
 #include <stdexcept>
@@ -21,6 +22,8 @@
 
 namespace insmos {
 namespace {
+
+namespace fs = std::filesystem;
 
 std::string test_model() {
   const char* env = std::getenv("INSMOS_TEST_MODEL");
@@ -103,14 +106,14 @@ TEST(Segmenter, StreetSequenceAnswersEveryPointConsistently) {
   Segmenter seg(config_for(model_path));
   const ModelInfo& info = seg.model_info();
   EXPECT_EQ(info.path, model_path);
-  EXPECT_GE(info.n_scans, 1);
-  EXPECT_EQ(seg.n_scans(), info.n_scans);
+  EXPECT_GE(info.window.n_scans, 1);
+  EXPECT_EQ(seg.n_scans(), info.window.n_scans);
   std::size_t boxes_seen = 0;
-  for (int k = 0; k < info.n_scans + 2; ++k) {
+  for (int k = 0; k < info.window.n_scans + 2; ++k) {
     const PointsXYZI pts = street_scan(k, 1.0 * k);
     const SegmentationResult r = seg.process(pts, pose_x(1.0 * k), 0.1 * k);
     expect_answered(r, static_cast<std::size_t>(pts.rows()));
-    EXPECT_EQ(r.window_scans, std::min(k + 1, info.n_scans));
+    EXPECT_EQ(r.window_scans, std::min(k + 1, info.window.n_scans));
     EXPECT_FALSE(r.history_reset);
     EXPECT_EQ(r.invalid_points, 0u);
     boxes_seen += r.boxes.size();
@@ -165,7 +168,7 @@ TEST(Segmenter, EmptyScansOnePointAndScansOutOfRange) {
   expect_answered(r, 1);
   EXPECT_EQ(r.valid[0], 1);
   // every point beyond max_range
-  const double far = seg.model_info().max_range * 1.5;
+  const double far = seg.model_info().window.max_range * 1.5;
   PointsXYZI out = street_scan(1, 0, 500);
   out.col(0).array() += static_cast<float>(far);
   r = seg.process(out, pose_x(0), stamp += 0.1);
