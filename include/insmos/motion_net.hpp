@@ -6,9 +6,9 @@
 #include <optional>
 #include <vector>
 
-#include "insmos/network.hpp"  // NetworkTrace
-#include "insmos/padded_conv.hpp"
-#include "insmos/sparse_conv.hpp"
+#include "insmos/nn/padded_conv.hpp"
+#include "insmos/nn/sparse_conv.hpp"
+#include "insmos/trace.hpp"  // NetworkTrace, StageMarks
 
 namespace insmos {
 
