@@ -4,7 +4,11 @@ same scans, their ratio, and (with --docs) a section of docs/BENCHMARKS.md. Call
 scripts/benchmark.sh; usable on its own:
 
     scripts/bench_compare.py --cpp OUT/cpp/timing.json --python OUT/py/timing.json \
-        --title "simulated hdl64" [--skip 9] [--docs docs/BENCHMARKS.md --key sim_hdl64 --command "..."]
+        [--baseline OUT/prev/timing.json] --title "simulated hdl64" [--skip 9] \
+        [--docs docs/BENCHMARKS.md --key sim_hdl64 --command "..."]
+
+--baseline adds the previous release's C++ binary on the same scans (columns "previous C++" and
+"this / previous").
 
 Medians are taken over the scans after the first --skip ones (default: the model's window length
 minus one, so that every scan counted has a full window). Stages: window (validity, alignment, 4D
@@ -37,21 +41,43 @@ def medians(data: dict, skip: int, keys) -> dict:
     return {k: statistics.median(s[k] for s in scans) for k in keys if all(k in s for s in scans)}
 
 
-def table(cpp: dict, py: dict, skip: int) -> tuple[str, int]:
-    frames_c = [s["frame"] for s in cpp["scans"]]
-    frames_p = [s["frame"] for s in py["scans"]]
-    if frames_c != frames_p:
-        raise SystemExit(f"the two runs cover different scans: {frames_c[:3]}... vs {frames_p[:3]}...")
-    mc = medians(cpp, skip, [k for k, _ in STAGES + CPP_ONLY])
+def _same_scans(a: dict, b: dict) -> None:
+    frames_a, frames_b = [s["frame"] for s in a["scans"]], [s["frame"] for s in b["scans"]]
+    if frames_a != frames_b:
+        raise SystemExit(f"the runs cover different scans: {frames_a[:3]}... vs {frames_b[:3]}...")
+
+
+def _cell(value) -> str:
+    return "—" if value is None else f"{value:.1f}"
+
+
+def _ratio(a, b) -> str:
+    return f"{a / b:.3f}" if a is not None and b else "—"
+
+
+def table(cpp: dict, py: dict, skip: int, baseline: dict | None = None) -> tuple[str, int]:
+    _same_scans(cpp, py)
+    cpp_keys = [k for k, _ in STAGES + CPP_ONLY]
+    mc = medians(cpp, skip, cpp_keys)
     mp = medians(py, skip, [k for k, _ in STAGES])
-    lines = ["| stage (median ms a scan) | C++ core | PyTorch | C++ / PyTorch |", "|---|---:|---:|---:|"]
-    for key, label in STAGES:
-        c, p = mc.get(key), mp.get(key)
-        ratio = f"{c / p:.3f}" if c is not None and p else "—"
-        lines.append(f"| {label} | {c:.1f} | {p:.1f} | {ratio} |")
-    for key, label in CPP_ONLY:
-        if key in mc:
-            lines.append(f"| {label} | {mc[key]:.1f} | — | — |")
+    mb = {}
+    head = "| stage (median ms a scan) | C++ core |"
+    rule = "|---|---:|"
+    if baseline is not None:
+        _same_scans(cpp, baseline)
+        mb = medians(baseline, skip, cpp_keys)
+        head += " previous C++ | this / previous |"
+        rule += "---:|---:|"
+    lines = [head + " PyTorch | C++ / PyTorch |", rule + "---:|---:|"]
+    for key, label in STAGES + CPP_ONLY:
+        c = mc.get(key)
+        if c is None:
+            continue
+        row = f"| {label} | {c:.1f} |"
+        if baseline is not None:
+            row += f" {_cell(mb.get(key))} | {_ratio(c, mb.get(key))} |"
+        p = mp.get(key)
+        lines.append(row + f" {_cell(p)} | {_ratio(c, p)} |")
     counted = len(cpp["scans"][skip:] or cpp["scans"])
     return "\n".join(lines), counted
 
@@ -74,6 +100,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--cpp", required=True, type=Path)
     p.add_argument("--python", required=True, type=Path)
+    p.add_argument("--baseline", type=Path, default=None, help="timing.json of the previous release's C++ binary")
     p.add_argument("--title", default="benchmark")
     p.add_argument("--skip", type=int, default=None, help="scans left out at the start (default: N - 1)")
     p.add_argument("--docs", type=Path, default=None, help="markdown file whose section --key is (re)written")
@@ -83,7 +110,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     cpp, py = load(args.cpp), load(args.python)
     skip = args.skip if args.skip is not None else max(int(cpp.get("n_scans", 1)) - 1, 0)
-    text, counted = table(cpp, py, skip)
+    text, counted = table(cpp, py, skip, load(args.baseline) if args.baseline else None)
     head = (f"{len(cpp['scans'])} scans ({points_summary(cpp)}), medians over the last {counted} "
             f"(full windows of {cpp.get('n_scans')} scans), {cpp.get('threads')} thread(s), "
             f"refinement {'on' if cpp.get('refine') else 'off'}, model {cpp.get('model')}")

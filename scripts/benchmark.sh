@@ -3,13 +3,16 @@
 # the other in one run (docs/BENCHMARKS.md):
 #
 #   scripts/benchmark.sh [--model M.json] [--threads N] [--sim-scans K] [--real-scans K]
-#                        [--no-sim] [--no-real] [--no-refine] [--out DIR] [--docs]
+#                        [--no-sim] [--no-real] [--no-refine] [--baseline BIN] [--out DIR] [--docs]
 #
 #   --model M.json    exported model (default: an untrained `lite`, train.py init --config lite)
 #   --threads N       threads of both sides (default 1): insmos_offline --threads N, train.py
 #                     predict --threads N (torch), OMP_NUM_THREADS=N (the native sparse kernels)
 #   --sim-scans K     simulated hdl64 scans (default 30; train.py simulate --sensor hdl64 --seed 7)
 #   --real-scans K    scans of the real SemanticKITTI sample (default 40: all of them), when present
+#   --baseline BIN    also the previous release's insmos_offline on the same scans, right after
+#                     this one (build it from its tag: git worktree add /tmp/prev TAG &&
+#                     /tmp/prev/scripts/build.sh --core-only; BIN=/tmp/prev/build-core/insmos_offline)
 #   --out DIR         work folder (default /tmp/insmos_bench); data and models in it are reused
 #   --docs            (re)write this run's sections of docs/BENCHMARKS.md (one per data set, thread
 #                     count and refinement setting)
@@ -23,7 +26,7 @@ unset PYENV_VERSION PYTHONPATH
 repo=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$repo"
 
-model="" threads=1 sim_scans=30 real_scans=40 do_sim=1 do_real=1 refine=1 out=/tmp/insmos_bench docs=0
+model="" threads=1 sim_scans=30 real_scans=40 do_sim=1 do_real=1 refine=1 out=/tmp/insmos_bench docs=0 baseline=""
 argv=("$@")
 while [ $# -gt 0 ]; do
   case "$1" in
@@ -34,6 +37,7 @@ while [ $# -gt 0 ]; do
     --no-sim) do_sim=0 ;;
     --no-real) do_real=0 ;;
     --no-refine) refine=0 ;;
+    --baseline) baseline=$(realpath "$2"); shift ;;
     --out) out=$2; shift ;;
     --docs) docs=1 ;;
     -h | --help) sed -n '2,20p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
@@ -110,6 +114,13 @@ for entry in "${datasets[@]}"; do
   echo "=== $title: C++ core ($threads thread(s))"
   "$offline" --model "$model" --sequence "$seq" --out "$run/cpp" --threads "$threads" --last "$last" \
     "${refine_flag[@]}" --progress-every 10
+  baseline_args=()
+  if [ -n "$baseline" ]; then
+    echo "=== $title: previous C++ core $baseline ($threads thread(s))"
+    "$baseline" --model "$model" --sequence "$seq" --out "$run/prev" --threads "$threads" --last "$last" \
+      "${refine_flag[@]}" --progress-every 10
+    baseline_args=(--baseline "$run/prev/timing.json")
+  fi
   echo "=== $title: PyTorch reference ($threads thread(s))"
   OMP_NUM_THREADS=$threads MKL_NUM_THREADS=$threads "$py" training/train.py predict --model "$model" \
     --sequence "$seq" --out "$run/py" --threads "$threads" --last "$last" "${refine_flag[@]}" --quiet
@@ -119,8 +130,8 @@ for entry in "${datasets[@]}"; do
   if [ "$docs" = 1 ]; then
     docs_args=(--docs docs/BENCHMARKS.md --key "$key"
       --command "scripts/benchmark.sh ${argv[*]}"
-      --machine "Machine: $cpu, $(nproc) cores (shared: load average $load_before before, $load_after after); $(date -u +%Y-%m-%d), commit $commit; C++ $(basename "$offline") from $(dirname "${offline#"$repo"/}"), PyTorch $("$py" -c 'import torch; print(torch.__version__)').")
+      --machine "Machine: $cpu, $(nproc) cores (shared: load average $load_before before, $load_after after); $(date -u +%Y-%m-%d), commit $commit; C++ $(basename "$offline") from $(dirname "${offline#"$repo"/}")${baseline:+, previous C++ $baseline}, PyTorch $("$py" -c 'import torch; print(torch.__version__)').")
   fi
   "$py" scripts/bench_compare.py --cpp "$run/cpp/timing.json" --python "$run/py/timing.json" --title "$title" \
-    "${docs_args[@]}"
+    "${baseline_args[@]}" "${docs_args[@]}"
 done
