@@ -37,6 +37,16 @@ def _evaluate(args) -> int:
     return 0
 
 
+def _baseline(args) -> int:
+    from .baseline import FreeSpaceConfig, baseline_sequence
+
+    cfg = FreeSpaceConfig(min_votes=args.min_votes)
+    out = baseline_sequence(args.sequence, args.out, n_scans=args.n_scans, first=args.first, last=args.last, cfg=cfg,
+                            progress=not args.quiet)
+    print(f"wrote the free-space baseline's labels to {out}")
+    return 0
+
+
 def _fit(args) -> int:
     from .config import load_config
     from .fit import fit
@@ -153,6 +163,17 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--first", type=int, default=0, help="count scans from this index on (skip a warm-up)")
     e.add_argument("--json", action="store_true")
     e.set_defaults(run=_evaluate)
+
+    b = sub.add_parser("baseline", help="the training-free free-space (visibility) check over a sequence: "
+                                        "labels to compare the model with (evaluate --predictions OUT)")
+    b.add_argument("--sequence", required=True)
+    b.add_argument("--out", required=True, help="writes OUT/predictions/*.label")
+    b.add_argument("--n-scans", type=int, default=10, help="window: the current scan and up to N - 1 earlier ones")
+    b.add_argument("--min-votes", type=int, default=2, help="earlier scans that must have seen through a point")
+    b.add_argument("--first", type=int, default=0)
+    b.add_argument("--last", type=int, default=None)
+    b.add_argument("--quiet", action="store_true")
+    b.set_defaults(run=_baseline)
 
     f = sub.add_parser("fit", help="train a model")
     f.add_argument("--config", default="lite", help="config name in training/configs or a .json path")
