@@ -1,7 +1,7 @@
 // bench_network: per-stage timings of the C++ network on one window of a KITTI-layout sequence
 // (docs/NETWORK_CPP.md).
 //
-//   bench_network --model M.json --sequence SEQ_DIR [--scan 19] [--threads 1,2] [--reps 3] [--no-prune]
+//   bench_network --model M.json --sequence SEQ_DIR [--scan 19] [--threads 1,2] [--reps 3] [--prune on|off|on,off]
 //
 // The window is the model's N scans ending at --scan, built by insmos::ScanWindow from the
 // sequence's poses and times. Thread counts are interleaved rep by rep (a shared machine drifts);
@@ -36,8 +36,26 @@ std::vector<int> parse_list(const std::string& s) {
   return out;
 }
 
+/// "on", "off" or "on,off": MotionNet pruned, unpruned, or both interleaved.
+std::vector<bool> parse_modes(const std::string& s) {
+  std::vector<bool> out;
+  std::stringstream ss(s);
+  std::string item;
+  while (std::getline(ss, item, ','))
+    if (item == "on" || item == "off") out.push_back(item == "on");
+    else throw std::invalid_argument("--prune takes on, off or on,off");
+  return out;
+}
+
+/// A column: "2 thr" (pruned) or "2 full" (the whole window).
+std::string run_label(int run) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%2d %s", std::abs(run), run > 0 ? "thr" : "full");
+  return buf;
+}
+
 int usage() {
-  std::cerr << "usage: bench_network --model M.json --sequence SEQ_DIR [--scan 19] [--threads 1,2] [--reps 3] [--no-prune]\n";
+  std::cerr << "usage: bench_network --model M.json --sequence SEQ_DIR [--scan 19] [--threads 1,2] [--reps 3] [--prune on|off|on,off]\n";
   return 2;
 }
 
@@ -46,7 +64,7 @@ int usage() {
 int main(int argc, char** argv) {
   std::string model_path, seq_path;
   int scan = 19, reps = 3;
-  bool prune = true;
+  std::vector<bool> prune_modes{true};
   std::vector<int> threads{1, 2};
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
@@ -59,10 +77,14 @@ int main(int argc, char** argv) {
     else if (a == "--scan") scan = std::stoi(value());
     else if (a == "--threads") threads = parse_list(value());
     else if (a == "--reps") reps = std::stoi(value());
-    else if (a == "--no-prune") prune = false;
+    else if (a == "--prune") prune_modes = parse_modes(value());
     else return usage();
   }
-  if (model_path.empty() || seq_path.empty() || threads.empty() || reps < 1) return usage();
+  if (model_path.empty() || seq_path.empty() || threads.empty() || prune_modes.empty() || reps < 1) return usage();
+  // a run: +threads pruned, −threads the full window (MotionNet unpruned), interleaved rep by rep
+  std::vector<int> runs;
+  for (int t : threads)
+    for (bool p : prune_modes) runs.push_back(p ? t : -t);
   try {
     const Model model(model_path);
     const KittiSequence seq = open_sequence(seq_path);
@@ -83,10 +105,10 @@ int main(int argc, char** argv) {
     std::map<int, std::vector<double>> totals, cpu_totals;
     std::vector<std::string> order;
     size_t boxes = 0;
-    for (int t : threads) {  // warm-up: page faults, scratch buffers
-      ThreadPool pool(t);
+    for (int t : runs) {  // warm-up: page faults, scratch buffers
+      ThreadPool pool(std::abs(t));
       Network net(model, &pool);
-      net.set_pruning(prune);
+      net.set_pruning(t > 0);
       net.forward(window);
     }
     auto keep_min = [](std::map<std::string, double>& m, const std::string& k, double v) {
@@ -94,10 +116,10 @@ int main(int argc, char** argv) {
       if (it == m.end() || v < it->second) m[k] = v;
     };
     for (int r = 0; r < reps; ++r)
-      for (int t : threads) {
-        ThreadPool pool(t);
+      for (int t : runs) {
+        ThreadPool pool(std::abs(t));
         Network net(model, &pool);
-        net.set_pruning(prune);
+        net.set_pruning(t > 0);
         const auto t0 = std::chrono::steady_clock::now();
         const NetworkOutput out = net.forward(window);
         totals[t].push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
@@ -114,29 +136,29 @@ int main(int argc, char** argv) {
     std::printf("%zu boxes; milliseconds, minimum over %d reps (wall: steady clock; cpu: process CPU time, all threads)\n",
                 boxes, reps);
     std::printf("%-28s", "stage");
-    for (int t : threads) std::printf("  wall %2d thr", t);
-    if (threads.size() >= 2) std::printf("  wall %d/%d", threads[0], threads[1]);
-    for (int t : threads) std::printf("   cpu %2d thr", t);
+    for (int t : runs) std::printf("  wall %s", run_label(t).c_str());
+    if (runs.size() >= 2) std::printf("  wall %s/%s", run_label(runs[0]).c_str(), run_label(runs[1]).c_str());
+    for (int t : runs) std::printf("   cpu %s", run_label(t).c_str());
     std::printf("\n");
     auto row = [&](const std::string& name, const std::map<int, double>& w, const std::map<int, double>& c) {
       std::printf("%-28s", name.c_str());
-      for (int t : threads) std::printf(" %12.1f", w.at(t));
-      if (threads.size() >= 2) std::printf(" %9.2f", w.at(threads[1]) > 0 ? w.at(threads[0]) / w.at(threads[1]) : 0.0);
-      for (int t : threads) std::printf(" %12.1f", c.at(t));
+      for (int t : runs) std::printf(" %12.1f", w.at(t));
+      if (runs.size() >= 2) std::printf(" %9.2f", w.at(runs[1]) > 0 ? w.at(runs[0]) / w.at(runs[1]) : 0.0);
+      for (int t : runs) std::printf(" %12.1f", c.at(t));
       std::printf("\n");
     };
     std::vector<std::string> group_order;
     std::map<std::string, std::map<int, double>> gw, gc;
     for (const std::string& name : order) {
       std::map<int, double> w, c;
-      for (int t : threads) {
+      for (int t : runs) {
         w[t] = wall[t][name];
         c[t] = cpu[t][name];
       }
       row(name, w, c);
       const std::string g = name.substr(0, name.find('.'));
       if (std::find(group_order.begin(), group_order.end(), g) == group_order.end()) group_order.push_back(g);
-      for (int t : threads) {
+      for (int t : runs) {
         gw[g][t] += w[t];
         gc[g][t] += c[t];
       }
@@ -145,14 +167,14 @@ int main(int argc, char** argv) {
     std::map<int, double> sw_, sc_;
     for (const std::string& g : group_order) {
       row("sum " + g, gw[g], gc[g]);
-      for (int t : threads) {
+      for (int t : runs) {
         sw_[t] += gw[g][t];
         sc_[t] += gc[g][t];
       }
     }
     row("sum of stage minima", sw_, sc_);
     std::map<int, double> tmin, tmed, cmin, cmed;
-    for (int t : threads) {
+    for (int t : runs) {
       std::vector<double> v = totals[t], c = cpu_totals[t];
       std::sort(v.begin(), v.end());
       std::sort(c.begin(), c.end());
