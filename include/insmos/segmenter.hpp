@@ -12,6 +12,7 @@
 
 #include <Eigen/Geometry>
 
+#include "insmos/intensity.hpp"
 #include "insmos/model.hpp"       // ModelInfo
 #include "insmos/refinement.hpp"  // RefinementConfig
 #include "insmos/types.hpp"       // PointsXYZI, Box
@@ -26,6 +27,7 @@ struct SegmenterConfig {
                                           // need (exact: the same labels; false: the whole window)
   std::optional<int> n_scans;             // override the model's window length
   std::optional<RefinementConfig> refinement;  // override the model's thresholds
+  IntensityConfig intensity;              // input intensities into [0, 1] (intensity.hpp)
 };
 
 /// Milliseconds spent per stage of one scan (train.py predict's "window", "network", "refinement"
@@ -50,6 +52,9 @@ struct SegmentationResult {
   std::size_t invalid_points = 0;         // NaN/Inf or beyond max_range: answered static
   bool history_reset = false;             // the stamp went backwards: the window restarted
   int window_scans = 0;                   // scans in this window (N, fewer after a start/reset)
+  /// Set on the one scan that decided the intensity range: the divisor chosen (1, 255 or 65535).
+  /// A front end says so once (a divisor other than 1 means the sensor's values were rescaled).
+  std::optional<float> intensity_divisor_decided;
   StageTimings timings;
   std::vector<std::uint8_t> network_moving;  // per input point, the network's label before refinement
   /// The network's finer stages in run order (NetworkOutput::stage_ms), milliseconds.

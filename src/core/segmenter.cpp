@@ -41,6 +41,7 @@ struct Segmenter::Impl {
   Network network;
   ScanWindow window;
   Refiner refiner;
+  IntensityRange intensity;
 
   explicit Impl(const SegmenterConfig& c)
       : config(c),
@@ -48,7 +49,8 @@ struct Segmenter::Impl {
         pool(c.num_threads),
         network(model, &pool),
         window(window_config(c, model.info().window)),
-        refiner(c.refinement.value_or(model.info().refinement)) {
+        refiner(c.refinement.value_or(model.info().refinement)),
+        intensity(c.intensity) {
     network.set_pruning(c.prune);
   }
 };
@@ -75,7 +77,11 @@ SegmentationResult Segmenter::process(const PointsXYZI& points, const Eigen::Iso
 
   // ---- window
   const long resets = s.window.reset_count();
-  const std::vector<uint8_t> valid = s.window.push(points, pose, stamp);  // throws before any change
+  PointsXYZI scaled = points;
+  IntensityRange intensity = s.intensity;  // committed once the scan is accepted
+  if (intensity.normalise(scaled)) result.intensity_divisor_decided = intensity.divisor();
+  const std::vector<uint8_t> valid = s.window.push(scaled, pose, stamp);  // throws before any change
+  s.intensity = intensity;
   result.history_reset = s.window.reset_count() != resets;
   if (result.history_reset) s.refiner.reset();
   const Window window = s.window.window(&s.pool);

@@ -16,6 +16,7 @@
 #include <unistd.h>
 
 #include <algorithm>
+#include <iostream>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -230,6 +231,9 @@ int run(const Args& args) {
     const PointsXYZI points = read_scan(seq.scan_path(k));
     read_ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t_read).count());
     const SegmentationResult r = segmenter->process(points, seq.pose(k), seq.time(k));
+    if (r.intensity_divisor_decided && *r.intensity_divisor_decided != 1.0f)
+      std::cerr << "insmos_offline: the intensities run up to " << *r.intensity_divisor_decided
+                << ": divided by it (the model reads [0, 1])\n";
     const std::string& frame = seq.frames[k];
     write_prediction(out_dir / "predictions" / (frame + ".label"), r.moving);
     if (!args.network_out.empty())

@@ -301,6 +301,27 @@ TEST(Segmenter, PruningGivesTheLabelsOfTheFullWindow) {
   }
 }
 
+TEST(Segmenter, VelodyneIntensitiesGiveTheLabelsOfUnitOnes) {
+  REQUIRE_MODEL();
+  Segmenter unit(config_for(model_path, 2)), velodyne(config_for(model_path, 2));
+  std::size_t same = 0, total = 0;
+  for (int k = 0; k < 4; ++k) {
+    const PointsXYZI pts = street_scan(k, 0.8 * k);
+    PointsXYZI scaled = pts;
+    scaled.col(3) *= 255.0f;
+    const SegmentationResult a = unit.process(pts, pose_x(0.8 * k), 0.1 * k);
+    const SegmentationResult b = velodyne.process(scaled, pose_x(0.8 * k), 0.1 * k);
+    EXPECT_EQ(b.intensity_divisor_decided.has_value(), k == 0);
+    if (k == 0) {
+      EXPECT_EQ(*a.intensity_divisor_decided, 1.0f);
+      EXPECT_EQ(*b.intensity_divisor_decided, 255.0f);
+    }
+    for (std::size_t i = 0; i < a.moving.size(); ++i) same += a.moving[i] == b.moving[i];
+    total += a.moving.size();
+  }
+  EXPECT_GE(static_cast<double>(same), 0.999 * static_cast<double>(total));  // x * 255 / 255 may round
+}
+
 TEST(Segmenter, WithoutRefinementTheNetworkLabelsStand) {
   REQUIRE_MODEL();
   Segmenter seg(config_for(model_path, 1, /*refine=*/false));

@@ -1,6 +1,7 @@
 """Scan-by-scan inference: window -> network -> refinement, as ``insmos::Segmenter`` does in C++."""
 from __future__ import annotations
 
+import copy
 import time
 from dataclasses import dataclass, field
 
@@ -9,6 +10,7 @@ import torch
 
 from .data.boxes import points_in_boxes
 from .decision import Decision, head_probability
+from .intensity import IntensityRange
 from .network import InsMOS
 from .refinement import Refiner
 from .scan_window import ScanWindow, sample_tensors, stack_window, collate
@@ -24,6 +26,7 @@ class Result:
     valid: np.ndarray  # (N,) bool, points that entered the network
     head_probability: np.ndarray  # (N, 2) float32 moving probability of the final and MotionNet heads
     window_scans: int = 0  # scans in the window (N, fewer after a start or reset); only full ones join the history
+    intensity_divisor_decided: float | None = None  # on the scan that decided the intensity range (intensity.py)
     timings: dict = field(default_factory=dict)  # milliseconds per stage
 
 
@@ -37,6 +40,7 @@ class Segmenter:
         self.window = ScanWindow(win["n_scans"], win["delta_t"], win["max_range"])
         self.refiner = Refiner(dict(self.cfg["refinement"], **(refine_cfg or {})))
         self.decision = Decision.from_cfg(self.cfg.get("decision"))
+        self.intensity = IntensityRange()
 
     def reset(self) -> None:
         self.window = ScanWindow(self.window.n_scans, self.window.delta_t, self.window.max_range)
@@ -46,7 +50,10 @@ class Segmenter:
     def process(self, points: np.ndarray, pose: np.ndarray, stamp: float) -> Result:
         t0 = time.perf_counter()
         resets = self.window.resets
-        valid = self.window.push(np.asarray(points, np.float32), pose, stamp)
+        intensity = copy.copy(self.intensity)  # kept once the scan is accepted
+        points, decided = intensity.normalise(np.asarray(points, np.float32))
+        valid = self.window.push(points, pose, stamp)
+        self.intensity = intensity
         if self.window.resets != resets:
             self.refiner.reset()
         frames = self.window.frames()
@@ -81,6 +88,7 @@ class Segmenter:
             valid=valid,
             head_probability=_scatter(valid, heads_valid.astype(np.float32), n, 0.0),
             window_scans=len(frames),
+            intensity_divisor_decided=intensity.divisor if decided else None,
             timings=dict(window=1e3 * (t1 - t0), network=1e3 * (t2 - t1), refinement=1e3 * (t3 - t2),
                          total=1e3 * (t3 - t0)),
         )
