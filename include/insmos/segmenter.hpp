@@ -12,44 +12,22 @@
 
 #include <Eigen/Geometry>
 
-#include "insmos/decision.hpp"    // DecisionConfig
-#include "insmos/kitti_io.hpp"  // PointsXYZI, Box
+#include "insmos/intensity.hpp"
+#include "insmos/model.hpp"       // ModelInfo
+#include "insmos/refinement.hpp"  // RefinementConfig
+#include "insmos/types.hpp"       // PointsXYZI, Box
 
 namespace insmos {
-
-/// Thresholds of the instance-based refinement (paper Alg. 1, DESIGN §5).
-struct RefinementConfig {
-  double alpha0 = 0.6;     // share of moving points that makes a box move
-  double alpha1 = 0.3;     // share of moving points that counts a car as moving (scene dynamics)
-  double beta0 = 1e-5;     // moving probability a car's points need in a highly dynamic scene
-  int beta1 = 5;           // more moving cars than this: the scene is highly dynamic
-  int theta0 = 5;          // past scans whose boxes are matched
-  int theta1 = 3;          // more matches with moving boxes than this: the box moves
-  double z_lift = 0.03;    // boxes are lifted this much (m) before taking their points
-  double match_xy = 1.0;   // |dx|, |dy| below this (m) for a match
-  double match_z = 0.5;    // |dz| below this (m)
-  double match_size = 0.3; // every size differs by less than this (m)
-  double alpha_static = 0.0;  // a box no rule moves with a smaller moving share is static (0: off, the paper)
-};
-
-/// What the loaded model is (from NAME.json).
-struct ModelInfo {
-  std::string path;                       // the .json
-  std::string name;                       // config name ("lite", "paper", ...)
-  int n_scans = 10;                       // window length N the model was trained with
-  double delta_t = 0.1;                   // seconds between window scans
-  double max_range = 150.0;               // points farther from their sensor are not used (m)
-  std::vector<std::string> class_names;   // detection classes, index = Box::cls
-  RefinementConfig refinement;            // the model's refinement defaults
-  DecisionConfig decision;                // how logits become moving labels (argmax if the model has none)
-};
 
 struct SegmenterConfig {
   std::string model_path;                 // NAME.json; NAME.safetensors beside it
   int num_threads = 2;                    // results do not depend on it; < 1: all cores
   bool refine = true;                     // run the instance-based refinement
+  bool prune = true;                      // MotionNet computes only what the current scan's labels
+                                          // need (exact: the same labels; false: the whole window)
   std::optional<int> n_scans;             // override the model's window length
   std::optional<RefinementConfig> refinement;  // override the model's thresholds
+  IntensityConfig intensity;              // input intensities into [0, 1] (intensity.hpp)
 };
 
 /// Milliseconds spent per stage of one scan (train.py predict's "window", "network", "refinement"
@@ -74,6 +52,9 @@ struct SegmentationResult {
   std::size_t invalid_points = 0;         // NaN/Inf or beyond max_range: answered static
   bool history_reset = false;             // the stamp went backwards: the window restarted
   int window_scans = 0;                   // scans in this window (N, fewer after a start/reset)
+  /// Set on the one scan that decided the intensity range: the divisor chosen (1, 255 or 65535).
+  /// A front end says so once (a divisor other than 1 means the sensor's values were rescaled).
+  std::optional<float> intensity_divisor_decided;
   StageTimings timings;
   std::vector<std::uint8_t> network_moving;  // per input point, the network's label before refinement
   /// The network's finer stages in run order (NetworkOutput::stage_ms), milliseconds.

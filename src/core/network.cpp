@@ -1,17 +1,16 @@
-// The whole network (include/insmos/network.hpp), as training/insmos_train/model.py.
+// The whole network (include/insmos/network.hpp), as training/insmos_train/network.py.
 #include "insmos/network.hpp"
 
 #include <algorithm>
 #include <chrono>
 #include <cmath>
-#include <ctime>
 #include <optional>
 
 #include "insmos/detector.hpp"
 #include "insmos/fusion.hpp"
 #include "insmos/model.hpp"
 #include "insmos/motion_net.hpp"
-#include "insmos/thread_pool.hpp"
+#include "insmos/nn/thread_pool.hpp"
 
 namespace insmos {
 
@@ -31,60 +30,7 @@ Box to_box(const BoxParams& b, int label, double score) {
   return box;
 }
 
-double process_cpu_ms() {
-  timespec ts{};
-  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
-  return 1e3 * static_cast<double>(ts.tv_sec) + 1e-6 * static_cast<double>(ts.tv_nsec);
-}
-
-double wall_ms() { return std::chrono::duration<double, std::milli>(Clock::now().time_since_epoch()).count(); }
-
 }  // namespace
-
-// ---------------------------------------------------------------- stage marks
-StageMarks::StageMarks(StageTimes* wall, StageTimes* cpu)
-    : wall_(wall), cpu_(cpu), last_wall_(wall_ms()), last_cpu_(cpu ? process_cpu_ms() : 0) {}
-
-void StageMarks::mark(const std::string& name) {
-  const double w = wall_ms();
-  if (wall_) wall_->emplace_back(name, w - last_wall_);
-  last_wall_ = w;
-  if (cpu_) {
-    const double c = process_cpu_ms();
-    cpu_->emplace_back(name, c - last_cpu_);
-    last_cpu_ = c;
-  }
-}
-
-// ---------------------------------------------------------------- the trace
-void NetworkTrace::add_sparse(const std::string& name, const SparseTensor& x) {
-  const CoordinateSet& s = x.cset();
-  add_ints(name + ".coords", s.coords, {s.size(), s.dim});
-  add_matrix(name + ".feats", x.feats.data(), x.feats.rows(), x.feats.cols());
-}
-
-void NetworkTrace::add_matrix(const std::string& name, const float* data, int64_t rows, int64_t cols) {
-  TraceTensor t;
-  t.shape = {rows, cols};
-  t.floats.assign(data, data + rows * cols);
-  tensors[name] = std::move(t);
-}
-
-void NetworkTrace::add_dense(const std::string& name, const DenseTensor& x, int first_channel, int channels) {
-  if (channels < 0) channels = x.channels - first_channel;
-  TraceTensor t;
-  t.shape = {channels, x.height, x.width};
-  t.floats.assign(x.channel(first_channel), x.channel(first_channel) + channels * x.plane());
-  tensors[name] = std::move(t);
-}
-
-void NetworkTrace::add_ints(const std::string& name, std::vector<int32_t> values, std::vector<int64_t> shape) {
-  TraceTensor t;
-  t.shape = std::move(shape);
-  t.ints = std::move(values);
-  t.is_int = true;
-  tensors[name] = std::move(t);
-}
 
 // ---------------------------------------------------------------- the input
 NetworkInput make_network_input(const Window& window, double voxel_size, ThreadPool* pool) {
@@ -157,10 +103,21 @@ NetworkInput make_network_input(const Window& window, double voxel_size, ThreadP
 }
 
 // ---------------------------------------------------------------- the network
+namespace {
+/// For every row of set `set_id`: its row in `slice_id` (a time slice of it), −1 where cut.
+std::vector<int32_t> row_in_slice(const CoordinateManager& m, int slice_id, int set_id) {
+  std::vector<int32_t> out(static_cast<size_t>(m.set(set_id).size()), -1);
+  const std::vector<int32_t> rows = m.rows_within(slice_id, set_id);
+  for (size_t k = 0; k < rows.size(); ++k) out[static_cast<size_t>(rows[k])] = static_cast<int32_t>(k);
+  return out;
+}
+}  // namespace
+
 struct Network::Impl {
   ThreadPool* pool;
   double motion_voxel;
   MotionNet motion_net;
+  bool prune = true;
   std::optional<Detector> detector;
   std::optional<Fusion> fusion;
 
@@ -188,12 +145,14 @@ struct Network::Impl {
       CoordinateManager m4(pool);
       const SparseTensor x = window_tensor(m4, in.coords4d);
       marks.mark("motion_net.input");
-      const SparseTensor logits = motion_net.forward(x, trace, &marks);
-      const int64_t sites = logits.size();
+      // Depth 0: only the current scan's sites are computed (exact pruning, motion_net.hpp).
+      const SparseTensor logits = motion_net.forward(x, prune ? std::optional<int32_t>(0) : std::nullopt, trace, &marks);
+      const std::vector<int32_t> slice_row = row_in_slice(m4, logits.set_id, x.set_id);
       for (int64_t i = 0; i < n; ++i) {
         const int32_t s = in.point_site4d[static_cast<size_t>(i)];
-        if (s < 0 || s >= sites) throw std::out_of_range("Network::forward: point_site4d out of range");
-        out.motion_logits.row(i) = logits.feats.row(s);
+        const int32_t r = s >= 0 && s < x.size() ? slice_row[static_cast<size_t>(s)] : -1;
+        if (r < 0) throw std::out_of_range("Network::forward: point_site4d out of range");
+        out.motion_logits.row(i) = logits.feats.row(r);
       }
     }  // the 4D sets and maps are freed here
     marks.mark("motion_net.gather+free");
@@ -253,5 +212,7 @@ NetworkOutput Network::forward(const Window& window, NetworkTrace* trace) {
 }
 
 NetworkOutput Network::forward(const NetworkInput& input, NetworkTrace* trace) { return impl_->forward(input, trace); }
+
+void Network::set_pruning(bool on) { impl_->prune = on; }
 
 }  // namespace insmos

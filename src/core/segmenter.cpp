@@ -12,7 +12,7 @@
 #include "insmos/network.hpp"
 #include "insmos/refinement.hpp"
 #include "insmos/scan_window.hpp"
-#include "insmos/thread_pool.hpp"
+#include "insmos/nn/thread_pool.hpp"
 
 namespace insmos {
 
@@ -36,9 +36,12 @@ void drop_malformed_boxes(std::vector<Box>& boxes) {
   boxes.erase(std::remove_if(boxes.begin(), boxes.end(), [](const Box& b) { return !well_formed(b); }), boxes.end());
 }
 
-int checked_n_scans(int n) {
-  if (n < 1) throw std::invalid_argument("Segmenter: n_scans must be >= 1, got " + std::to_string(n));
-  return n;
+// The model's window with SegmenterConfig::n_scans in place of its length.
+WindowConfig window_config(const SegmenterConfig& c, WindowConfig window) {
+  if (c.n_scans) window.n_scans = *c.n_scans;
+  if (window.n_scans < 1)
+    throw std::invalid_argument("Segmenter: n_scans must be >= 1, got " + std::to_string(window.n_scans));
+  return window;
 }
 
 }  // namespace
@@ -50,15 +53,18 @@ struct Segmenter::Impl {
   Network network;
   ScanWindow window;
   Refiner refiner;
+  IntensityRange intensity;
 
   explicit Impl(const SegmenterConfig& c)
       : config(c),
         model(c.model_path),
         pool(c.num_threads),
         network(model, &pool),
-        window(checked_n_scans(c.n_scans.value_or(model.info().n_scans)), model.info().delta_t,
-               model.info().max_range),
-        refiner(c.refinement.value_or(model.info().refinement)) {}
+        window(window_config(c, model.info().window)),
+        refiner(c.refinement.value_or(model.info().refinement)),
+        intensity(c.intensity) {
+    network.set_pruning(c.prune);
+  }
 };
 
 Segmenter::Segmenter(const SegmenterConfig& config) : impl_(std::make_unique<Impl>(config)) {}
@@ -83,7 +89,11 @@ SegmentationResult Segmenter::process(const PointsXYZI& points, const Eigen::Iso
 
   // ---- window
   const long resets = s.window.reset_count();
-  const std::vector<uint8_t> valid = s.window.push(points, pose, stamp);  // throws before any change
+  PointsXYZI scaled = points;
+  IntensityRange intensity = s.intensity;  // committed once the scan is accepted
+  if (intensity.normalise(scaled)) result.intensity_divisor_decided = intensity.divisor();
+  const std::vector<uint8_t> valid = s.window.push(scaled, pose, stamp);  // throws before any change
+  s.intensity = intensity;
   result.history_reset = s.window.reset_count() != resets;
   if (result.history_reset) s.refiner.reset();
   const Window window = s.window.window(&s.pool);

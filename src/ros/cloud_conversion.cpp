@@ -158,7 +158,7 @@ ConvertedCloud to_points(const sensor_msgs::PointCloud2& cloud, const IntensityS
   return out;
 }
 
-std::size_t clamp_intensities(PointsXYZI& points, const IntensityRange& range) {
+std::size_t clamp_intensities(PointsXYZI& points, const IntensityLimits& range) {
   std::size_t clamped = 0;
   for (Eigen::Index k = 0; k < points.rows(); ++k) {
     float& value = points(k, 3);

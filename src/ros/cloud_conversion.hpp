@@ -40,15 +40,16 @@ struct ConvertedCloud {
 /// range become +-inf.
 ConvertedCloud to_points(const sensor_msgs::PointCloud2& cloud, const IntensitySource& intensity);
 
-/// The intensities the model can take (after the scale): it was trained on KITTI's remission in
-/// [0, 1]; far larger values overflow the network (NaN boxes) and slow it down.
-struct IntensityRange {
+/// The intensities the node hands to the core (after the scale). The core brings 0-1, 0-255 and
+/// 0-65535 sensors into the model's [0, 1] itself (insmos/intensity.hpp); values far beyond
+/// (1e6 ... 3e38) overflowed the network (NaN boxes) and slowed it down.
+struct IntensityLimits {
   float min = 0.0f;
-  float max = 1.0f;
+  float max = 65535.0f;
 };
 
 /// Clamps every intensity (column 3) into `range` (NaN -> range.min); returns how many changed.
-std::size_t clamp_intensities(PointsXYZI& points, const IntensityRange& range);
+std::size_t clamp_intensities(PointsXYZI& points, const IntensityLimits& range);
 
 /// The points of `cloud` whose `moving` flag equals `want_moving`, with the input's fields and
 /// header, as one row (height 1). `moving` has one entry per point (width * height).

@@ -162,8 +162,8 @@ void InsMOSNodelet::load_model() {
   }
   const ModelInfo& info = segmenter_->model_info();
   NODELET_INFO("model '%s' (%s): window of %d scans every %.3f s, decision %s, refinement %s, %d threads",
-               info.path.c_str(), info.name.c_str(), settings_.segmenter.n_scans.value_or(info.n_scans),
-               info.delta_t, describe(info.decision).c_str(), settings_.segmenter.refine ? "on" : "off",
+               info.path.c_str(), info.name.c_str(), settings_.segmenter.n_scans.value_or(info.window.n_scans),
+               info.window.delta_t, describe(info.decision).c_str(), settings_.segmenter.refine ? "on" : "off",
                settings_.segmenter.num_threads);
 }
 
@@ -417,8 +417,8 @@ void InsMOSNodelet::process(const Job& job) {
       converted.points, {settings_.node.intensity_min, settings_.node.intensity_max});
   if (clamped > 0) {
     NODELET_WARN_THROTTLE(10.0, "%zu of %ld intensities (after ~intensity_scale = %g) were outside [%g, %g] "
-                          "(~intensity_min, ~intensity_max) and were clamped; the model expects KITTI's remission in "
-                          "[0, 1]: check ~intensity_scale", clamped, static_cast<long>(converted.points.rows()),
+                          "(~intensity_min, ~intensity_max) and were clamped (the core takes 0-1, 0-255 and 0-65535 "
+                          "sensors): check ~intensity_scale", clamped, static_cast<long>(converted.points.rows()),
                           settings_.node.intensity_scale, settings_.node.intensity_min, settings_.node.intensity_max);
   }
   const Clock::time_point converted_at = Clock::now();

@@ -127,8 +127,8 @@ constexpr int kMaxCount = 1000;         // cars, past scans, matches
 constexpr double kMaxIntensity = 1e9;   // |intensity_min|, |intensity_max|: well inside float
 
 // The intensity (field value x scale, then clamped into [min, max]). The scale is bounded so
-// that the product stays a float; the range defaults to the model's training range, KITTI's
-// remission in [0, 1].
+// that the product stays a float; the range defaults to [0, 65535], the widest sensor range the
+// core brings into the model's [0, 1] by itself.
 void read_intensity(Reader& p, NodeOptions& n) {
   n.intensity_field = p.text("intensity_field").value_or(n.intensity_field);
   n.intensity_scale = static_cast<float>(

@@ -26,7 +26,7 @@ struct NodeOptions {
   std::string intensity_field = "intensity"; // cloud field read as intensity; "" = none (0)
   float intensity_scale = 1.0f;              // intensity = field value * scale
   float intensity_min = 0.0f;                // intensities outside [min, max] are clamped (counted)
-  float intensity_max = 1.0f;
+  float intensity_max = 65535.0f;            // the widest sensor range the core scales by itself
   double tf_timeout = 0.5;                   // s (wall) a scan may wait for its tf
   int queue_size = 5;                        // scans waiting for the core (for tf: max(this, 10))
   double diagnostic_period = 1.0;            // s (wall) between diagnostics

@@ -10,6 +10,7 @@
 #include <chrono>
 #include <cmath>
 #include <cstdlib>
+#include <filesystem>
 #include <limits>
 #include <random>
 #include <stdexcept>
@@ -21,6 +22,8 @@
 
 namespace insmos {
 namespace {
+
+namespace fs = std::filesystem;
 
 std::string test_model() {
   const char* env = std::getenv("INSMOS_TEST_MODEL");
@@ -103,14 +106,14 @@ TEST(Segmenter, StreetSequenceAnswersEveryPointConsistently) {
   Segmenter seg(config_for(model_path));
   const ModelInfo& info = seg.model_info();
   EXPECT_EQ(info.path, model_path);
-  EXPECT_GE(info.n_scans, 1);
-  EXPECT_EQ(seg.n_scans(), info.n_scans);
+  EXPECT_GE(info.window.n_scans, 1);
+  EXPECT_EQ(seg.n_scans(), info.window.n_scans);
   std::size_t boxes_seen = 0;
-  for (int k = 0; k < info.n_scans + 2; ++k) {
+  for (int k = 0; k < info.window.n_scans + 2; ++k) {
     const PointsXYZI pts = street_scan(k, 1.0 * k);
     const SegmentationResult r = seg.process(pts, pose_x(1.0 * k), 0.1 * k);
     expect_answered(r, static_cast<std::size_t>(pts.rows()));
-    EXPECT_EQ(r.window_scans, std::min(k + 1, info.n_scans));
+    EXPECT_EQ(r.window_scans, std::min(k + 1, info.window.n_scans));
     EXPECT_FALSE(r.history_reset);
     EXPECT_EQ(r.invalid_points, 0u);
     boxes_seen += r.boxes.size();
@@ -165,7 +168,7 @@ TEST(Segmenter, EmptyScansOnePointAndScansOutOfRange) {
   expect_answered(r, 1);
   EXPECT_EQ(r.valid[0], 1);
   // every point beyond max_range
-  const double far = seg.model_info().max_range * 1.5;
+  const double far = seg.model_info().window.max_range * 1.5;
   PointsXYZI out = street_scan(1, 0, 500);
   out.col(0).array() += static_cast<float>(far);
   r = seg.process(out, pose_x(0), stamp += 0.1);
@@ -216,8 +219,8 @@ TEST(Segmenter, BoxesAreFiniteWithPositiveSizeEvenForHugeIntensities) {
     PointsXYZI p = street_scan(scan, 0.5 * scan, 8000);
     for (Eigen::Index i = 0; i < p.rows(); i += 3) p(i, 3) = huge[(i / 3) % 5];
     const SegmentationResult r = segmenter.process(p, pose_x(0.5 * scan), 0.1 * scan);
-    // Every point is answered (its probability may be NaN: the network overflows; the node
-    // clamps intensities into ~intensity_min/max before the core sees them).
+    // Every point is answered. (The core also normalises intensities, insmos/intensity.hpp, and
+    // the node clamps them first; the boxes must be sane whatever reaches the network.)
     ASSERT_EQ(r.moving.size(), static_cast<std::size_t>(p.rows()));
     for (const Box& b : r.boxes) {
       ASSERT_TRUE(b.center.allFinite() && b.size.allFinite() && std::isfinite(b.yaw) && std::isfinite(b.score))
@@ -302,6 +305,43 @@ TEST(Segmenter, ResultsDoNotDependOnTheThreadCount) {
       EXPECT_EQ(a.boxes[q].moving, b.boxes[q].moving);
     }
   }
+}
+
+TEST(Segmenter, PruningGivesTheLabelsOfTheFullWindow) {
+  REQUIRE_MODEL();
+  SegmenterConfig full_config = config_for(model_path, 2);
+  full_config.prune = false;
+  Segmenter pruned(config_for(model_path, 2)), full(full_config);
+  for (int k = 0; k < pruned.n_scans() + 2; ++k) {  // warm-up windows and full ones
+    const PointsXYZI pts = street_scan(k, 0.8 * k);
+    const SegmentationResult a = pruned.process(pts, pose_x(0.8 * k), 0.1 * k);
+    const SegmentationResult b = full.process(pts, pose_x(0.8 * k), 0.1 * k);
+    EXPECT_EQ(a.network_moving, b.network_moving) << "scan " << k;
+    EXPECT_EQ(a.moving, b.moving) << "scan " << k;
+    EXPECT_EQ(a.probability, b.probability) << "scan " << k;  // the SIMD path: bit-identical
+    EXPECT_EQ(a.instance, b.instance) << "scan " << k;
+  }
+}
+
+TEST(Segmenter, VelodyneIntensitiesGiveTheLabelsOfUnitOnes) {
+  REQUIRE_MODEL();
+  Segmenter unit(config_for(model_path, 2)), velodyne(config_for(model_path, 2));
+  std::size_t same = 0, total = 0;
+  for (int k = 0; k < 4; ++k) {
+    const PointsXYZI pts = street_scan(k, 0.8 * k);
+    PointsXYZI scaled = pts;
+    scaled.col(3) *= 255.0f;
+    const SegmentationResult a = unit.process(pts, pose_x(0.8 * k), 0.1 * k);
+    const SegmentationResult b = velodyne.process(scaled, pose_x(0.8 * k), 0.1 * k);
+    EXPECT_EQ(b.intensity_divisor_decided.has_value(), k == 0);
+    if (k == 0) {
+      EXPECT_EQ(*a.intensity_divisor_decided, 1.0f);
+      EXPECT_EQ(*b.intensity_divisor_decided, 255.0f);
+    }
+    for (std::size_t i = 0; i < a.moving.size(); ++i) same += a.moving[i] == b.moving[i];
+    total += a.moving.size();
+  }
+  EXPECT_GE(static_cast<double>(same), 0.999 * static_cast<double>(total));  // x * 255 / 255 may round
 }
 
 TEST(Segmenter, WithoutRefinementTheNetworkLabelsStand) {

@@ -72,7 +72,7 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   const std::size_t n = std::size_t(cloud.width) * cloud.height;
   check(converted.points.rows() == static_cast<Eigen::Index>(n), "to_points answered a different point count");
 
-  const IntensityRange range{0.0f, 1.0f};
+  const IntensityLimits range{0.0f, 1.0f};
   clamp_intensities(converted.points, range);
   for (Eigen::Index k = 0; k < converted.points.rows(); ++k) {
     const float v = converted.points(k, 3);

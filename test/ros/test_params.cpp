@@ -39,8 +39,8 @@ TEST(Params, DefaultsWithoutParameters) {
     EXPECT_FLOAT_EQ(s.node.intensity_scale, 1.0f);
     EXPECT_DOUBLE_EQ(s.node.tf_timeout, 0.5);
     EXPECT_EQ(s.node.queue_size, 5);
-    EXPECT_FLOAT_EQ(s.node.intensity_min, 0.0f);  // the model's training range, KITTI remission
-    EXPECT_FLOAT_EQ(s.node.intensity_max, 1.0f);
+    EXPECT_FLOAT_EQ(s.node.intensity_min, 0.0f);  // the widest range the core scales by itself
+    EXPECT_FLOAT_EQ(s.node.intensity_max, 65535.0f);
     EXPECT_DOUBLE_EQ(s.node.diagnostic_period, 1.0);
     EXPECT_TRUE(s.unknown.empty());
   }
