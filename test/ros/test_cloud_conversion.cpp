@@ -224,11 +224,12 @@ TEST(CloudConversion, IntensitiesOutsideTheRangeAreClampedAndCounted) {
   const float nan = std::numeric_limits<float>::quiet_NaN();
   const float values[] = {0.5f, 1e6f, 3e38f, -2.0f, nan, 1.0f};
   for (int k = 0; k < 6; ++k) points(k, 3) = values[k];
-  EXPECT_EQ(clamp_intensities(points, IntensityLimits{}), 3u);  // [0, 65535]: 1e6, 3e38, NaN; -2 too
+  EXPECT_EQ(clamp_intensities(points, IntensityLimits{}), 4u);  // [0, 65535]: 1e6, 3e38, -2, NaN
   EXPECT_EQ(points(1, 3), 65535.0f);
   EXPECT_EQ(points(2, 3), 65535.0f);
   EXPECT_EQ(points(4, 3), 0.0f);
-  EXPECT_EQ(clamp_intensities(points, IntensityLimits{0.0f, 1.0f}), 3u);
+  EXPECT_EQ(points(3, 3), 0.0f);
+  EXPECT_EQ(clamp_intensities(points, IntensityLimits{0.0f, 1.0f}), 2u);  // the two 65535s
   const float expected[] = {0.5f, 1.0f, 1.0f, 0.0f, 0.0f, 1.0f};
   for (int k = 0; k < 6; ++k) EXPECT_EQ(points(k, 3), expected[k]) << k;
   EXPECT_EQ(clamp_intensities(points, IntensityLimits{0.0f, 1.0f}), 0u);  // nothing left to clamp
