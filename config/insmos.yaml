@@ -12,8 +12,9 @@ tf_timeout: 0.5             # s (wall clock) a scan may wait for its tf before i
 queue_size: 5               # scans waiting for the core, oldest dropped first (for tf: max(queue_size, 10))
 diagnostic_period: 1.0      # s between /diagnostics
 
-# Refinement thresholds: unset, the model's own defaults are used (DESIGN §5 values below).
-# They can also be changed at run time with dynamic_reconfigure (rqt_reconfigure, dynparam).
+# Refinement thresholds: unset, the model's own values are used (DESIGN §5's defaults below; the
+# one table of them, with ranges, is include/insmos/refinement_parameters.def, and a test holds
+# this list to it). They can also be changed at run time with dynamic_reconfigure.
 # alpha0: 0.6
 # alpha1: 0.3
 # beta0: 1.0e-5

@@ -45,9 +45,32 @@ FeatureMatrix voxels_in_boxes(const int32_t* cells, int64_t n, const Detections&
                               const std::array<double, 3>& origin, double voxel_size, int stride,
                               ThreadPool* pool = nullptr);
 
-/// Index of the first box that contains each point (the box lifted by z_lift first), −1 for none.
-/// Only points within the box's bounding square (half side 0.5 · hypot(l, w)) are tested.
+// ---------------------------------------------------------------- points in boxes
+// The one point-in-box implementation (the refinement, the Segmenter's instances and the tests use
+// it), as inside_box / points_in_boxes of training/insmos_train/data/boxes.py: a point is in a box
+// lifted by z_lift when its box-frame coordinates satisfy |local| <= size / 2, in double. A BEV
+// grid of the points keeps hundreds of boxes over 1 M points cheap; the answers are those of the
+// all-pairs test.
+
+/// Points as rows x, y, z (further columns ignored): a float scan or double coordinates.
+using PointsXYZd = Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor>;
+
+/// inside_box of boxes.py: p in the box moved up by z_lift.
+bool inside_box(const Eigen::Vector3d& p, const Box& box, double z_lift = 0.0);
+
+/// box_point_sets of refinement.py: the indices (ascending) of the first `n` points inside each
+/// lifted box (n < 0: all rows).
+std::vector<std::vector<int64_t>> box_point_sets(const PointsXYZI& points, const std::vector<Box>& boxes,
+                                                 double z_lift, int64_t n = -1);
+std::vector<std::vector<int64_t>> box_point_sets(const PointsXYZd& xyz, const std::vector<Box>& boxes,
+                                                 double z_lift);
+
+/// points_in_boxes of boxes.py: per point (the first `n`; n < 0: all rows) the index of the first
+/// box that contains it (the box lifted by z_lift), −1 for none. Only points within the box's
+/// bounding square (half side 0.5 · hypot(l, w), not lifted) are tested.
+std::vector<int32_t> points_in_boxes(const PointsXYZI& points, const std::vector<Box>& boxes, double z_lift = 0.0,
+                                     int64_t n = -1);
+std::vector<int32_t> points_in_boxes(const PointsXYZd& xyz, const std::vector<Box>& boxes, double z_lift);
 std::vector<int32_t> points_in_boxes(const PointsXYZI& points, const std::vector<BoxParams>& boxes, double z_lift = 0.0);
-std::vector<int32_t> points_in_boxes(const PointsXYZI& points, const std::vector<Box>& boxes, double z_lift = 0.0);
 
 }  // namespace insmos

@@ -1,6 +1,6 @@
 // Instance-based refinement (paper Alg. 1, DESIGN §5) with the history of past instances, and the
-// point-in-box tests it and the Segmenter use. Mirrors training/insmos_train/refinement.py and
-// inside_box / points_in_boxes of training/insmos_train/data/boxes.py. ROS-free.
+// table of its parameters (refinement_parameters.def). Mirrors training/insmos_train/refinement.py;
+// the points in each box come from box_ops.hpp. ROS-free.
 //
 // Rules, in this order, with the Python side's comparisons (all strict):
 //   1. a box whose share of moving points is > alpha0 moves;
@@ -22,49 +22,64 @@
 
 #include <cstdint>
 #include <deque>
+#include <map>
+#include <string>
 #include <vector>
 
 #include <Eigen/Core>
 #include <Eigen/Geometry>
 
-#include "insmos/types.hpp"  // Box, PointsXYZI
+#include "insmos/box_ops.hpp"  // PointsXYZd, box_point_sets
+#include "insmos/types.hpp"    // Box, PointsXYZI
 
 namespace insmos {
 
-/// Thresholds of the instance-based refinement (paper Alg. 1, DESIGN §5).
+/// Thresholds of the instance-based refinement (paper Alg. 1, DESIGN §5): one member per line of
+/// refinement_parameters.def, with the default written there (alpha0 = 0.6, alpha1 = 0.3,
+/// beta0 = 1e-5, beta1 = 5, theta0 = 5, theta1 = 3, z_lift = 0.03, match_xy = 1, match_z = 0.5,
+/// match_size = 0.3, alpha_static = 0).
 struct RefinementConfig {
-  double alpha0 = 0.6;     // share of moving points that makes a box move
-  double alpha1 = 0.3;     // share of moving points that counts a car as moving (scene dynamics)
-  double beta0 = 1e-5;     // moving probability a car's points need in a highly dynamic scene
-  int beta1 = 5;           // more moving cars than this: the scene is highly dynamic
-  int theta0 = 5;          // past scans whose boxes are matched
-  int theta1 = 3;          // more matches with moving boxes than this: the box moves
-  double z_lift = 0.03;    // boxes are lifted this much (m) before taking their points
-  double match_xy = 1.0;   // |dx|, |dy| below this (m) for a match
-  double match_z = 0.5;    // |dz| below this (m)
-  double match_size = 0.3; // every size differs by less than this (m)
-  double alpha_static = 0.0;  // a box no rule moves with a smaller moving share is static (0: off, the paper)
+#define INSMOS_REFINEMENT_PARAMETER(name, type, default_value, low, high, optional, doc) type name = default_value;
+#include "insmos/refinement_parameters.def"
+#undef INSMOS_REFINEMENT_PARAMETER
 };
 
-/// Points as rows x, y, z (further columns ignored): a float scan or double coordinates.
-using PointsXYZd = Eigen::Matrix<double, Eigen::Dynamic, 3, Eigen::RowMajor>;
+/// One row of refinement_parameters.def: what every front end needs to read, check, show or
+/// write a threshold by name (the model loader, ROS parameters, dynamic_reconfigure, diagnostics,
+/// insmos_offline --refinement).
+struct RefinementParameter {
+  const char* name;
+  bool integer;          // an int member: values must be whole numbers
+  double default_value;  // RefinementConfig's
+  double low, high;      // the allowed range, inclusive
+  bool optional;         // a model file may lack it (exported before it existed): the default
+  const char* doc;       // one line
+  double RefinementConfig::*real;  // the member (null for an int one)
+  int RefinementConfig::*count;    // the member (null for a double one)
 
-/// inside_box of boxes.py: p in the box moved up by z_lift (box frame, |local| <= size / 2).
-bool inside_box(const Eigen::Vector3d& p, const Box& box, double z_lift = 0.0);
+  double get(const RefinementConfig& config) const;
+  /// Sets the member; std::invalid_argument "NAME: expected ..." when `value` is out of [low, high]
+  /// or, for an int, not a whole number.
+  void set(RefinementConfig& config, double value) const;
+};
 
-/// box_point_sets of refinement.py: the indices (ascending) of the first `n` points inside each
-/// lifted box (n < 0: all rows).
-std::vector<std::vector<int64_t>> box_point_sets(const PointsXYZI& points, const std::vector<Box>& boxes,
-                                                 double z_lift, int64_t n = -1);
-std::vector<std::vector<int64_t>> box_point_sets(const PointsXYZd& xyz, const std::vector<Box>& boxes,
-                                                 double z_lift);
+/// Every parameter, in the table's order.
+const std::vector<RefinementParameter>& refinement_parameters();
+/// The row named `name`; null when there is none.
+const RefinementParameter* find_refinement_parameter(const std::string& name);
 
-/// points_in_boxes of boxes.py: per point (the first `n`; n < 0: all rows) the index of the first
-/// (lifted) box that contains it, -1 for none. Same answer as points_in_boxes of box_ops.hpp, with
-/// a BEV grid instead of the all-pairs scan (hundreds of boxes over 1 M points stay cheap).
-std::vector<int32_t> box_owners(const PointsXYZI& points, const std::vector<Box>& boxes, double z_lift,
-                                     int64_t n = -1);
-std::vector<int32_t> box_owners(const PointsXYZd& xyz, const std::vector<Box>& boxes, double z_lift);
+/// std::invalid_argument "NAME: expected a value in [low, high], got V" for the first threshold out
+/// of its range. Every RefinementConfig the core takes in (a model's, SegmenterConfig's
+/// overrides applied, set_refinement) is checked with it.
+void validate_refinement(const RefinementConfig& config);
+
+/// Thresholds by name: the one way to override a model's (ROS parameters, insmos_offline
+/// --refinement NAME=VALUE, SegmenterConfig::refinement).
+using RefinementOverrides = std::map<std::string, double>;
+
+/// `base` with every override applied, validated; std::invalid_argument naming the parameter for
+/// an unknown name, a fraction given to an int or a value out of range.
+RefinementConfig apply_overrides(const RefinementOverrides& overrides, RefinementConfig base);
 
 /// What the history keeps of one scan: copies (never views of the caller's data).
 struct PastInstances {

@@ -23,7 +23,7 @@ struct SegmenterConfig {
   int num_threads = 2;                    // results do not depend on it; < 1: all cores
   bool refine = true;                     // run the instance-based refinement
   std::optional<int> n_scans;             // override the model's window length
-  std::optional<RefinementConfig> refinement;  // override the model's thresholds
+  RefinementOverrides refinement;         // thresholds by name over the model's (refinement.hpp)
 };
 
 /// Milliseconds spent per stage of one scan (train.py predict's "window", "network", "refinement"
@@ -56,7 +56,8 @@ struct SegmentationResult {
 
 class Segmenter {
  public:
-  /// Loads the model; throws std::runtime_error (a ModelError) naming the file/tensor/field.
+  /// Loads the model; throws std::runtime_error (a ModelError) naming the file/tensor/field, or
+  /// std::invalid_argument for a bad n_scans or refinement override.
   explicit Segmenter(const SegmenterConfig& config);
   ~Segmenter();
   Segmenter(const Segmenter&) = delete;
@@ -70,7 +71,8 @@ class Segmenter {
   /// Forget the window and the refinement history.
   void reset();
 
-  /// New refinement thresholds from the next scan on (e.g. from dynamic_reconfigure).
+  /// New refinement thresholds from the next scan on (e.g. from dynamic_reconfigure);
+  /// std::invalid_argument naming the first one out of its range (nothing changes then).
   void set_refinement(const RefinementConfig& refinement);
   const RefinementConfig& refinement() const;
   /// Scans in the refinement's history (only full windows join it; at most theta0).

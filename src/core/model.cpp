@@ -211,20 +211,20 @@ DecisionConfig parse_decision(const Fields& cfg) {
   return c;
 }
 
+// Every parameter of the table (refinement_parameters.def), range-checked; an optional one
+// (alpha_static) that a model exported before it existed lacks keeps its default (off, as the
+// paper).
 RefinementConfig parse_refinement(const Fields& r) {
   RefinementConfig c;
-  c.alpha0 = r.number("alpha0");
-  c.alpha1 = r.number("alpha1");
-  c.beta0 = r.number("beta0");
-  c.beta1 = r.integer("beta1");
-  c.theta0 = r.integer("theta0", 0);
-  c.theta1 = r.integer("theta1");
-  c.z_lift = r.number("z_lift");
-  c.match_xy = r.number("match_xy");
-  c.match_z = r.number("match_z");
-  c.match_size = r.number("match_size");
-  // Models exported before alpha_static existed lack it: off, as the paper.
-  c.alpha_static = r.has("alpha_static") ? r.number("alpha_static") : 0.0;
+  for (const RefinementParameter& p : refinement_parameters()) {
+    if (p.optional && !r.has(p.name)) continue;
+    const double value = p.integer ? r.integer(p.name) : r.number(p.name);
+    try {
+      p.set(c, value);
+    } catch (const std::invalid_argument& e) {
+      r.fail(r.name(p.name), std::string(e.what()).substr(std::string(p.name).size() + 2));
+    }
+  }
   return c;
 }
 

@@ -48,7 +48,7 @@ struct Segmenter::Impl {
         pool(c.num_threads),
         network(model, &pool),
         window(window_config(c, model.info().window)),
-        refiner(c.refinement.value_or(model.info().refinement)) {}
+        refiner(apply_overrides(c.refinement, model.info().refinement)) {}
 };
 
 Segmenter::Segmenter(const SegmenterConfig& config) : impl_(std::make_unique<Impl>(config)) {}
@@ -59,7 +59,10 @@ void Segmenter::reset() {
   impl_->refiner.reset();
 }
 
-void Segmenter::set_refinement(const RefinementConfig& refinement) { impl_->refiner.set_config(refinement); }
+void Segmenter::set_refinement(const RefinementConfig& refinement) {
+  validate_refinement(refinement);
+  impl_->refiner.set_config(refinement);
+}
 const RefinementConfig& Segmenter::refinement() const { return impl_->refiner.config(); }
 std::size_t Segmenter::refinement_history_size() const { return impl_->refiner.history().size(); }
 const ModelInfo& Segmenter::model_info() const { return impl_->model.info(); }
@@ -112,7 +115,7 @@ SegmentationResult Segmenter::process(const PointsXYZI& points, const Eigen::Iso
   } else {
     moving = net_moving;
   }
-  const std::vector<int32_t> owner = box_owners(window.points, out.boxes, s.refiner.config().z_lift, n_current);
+  const std::vector<int32_t> owner = points_in_boxes(window.points, out.boxes, s.refiner.config().z_lift, n_current);
   result.boxes = std::move(out.boxes);
   for (std::size_t k = 0; k < result.boxes.size(); ++k) result.boxes[k].moving = box_moving[k] != 0;
 

@@ -10,44 +10,13 @@
 #include <visualization_msgs/MarkerArray.h>
 
 #include "box_outputs.hpp"
+#include "refinement_params.hpp"
 
 namespace insmos {
 namespace {
 
 double ms_between(std::chrono::steady_clock::time_point a, std::chrono::steady_clock::time_point b) {
   return std::chrono::duration<double, std::milli>(b - a).count();
-}
-
-InsMOSConfig to_reconfigure(const RefinementConfig& r) {
-  InsMOSConfig c;
-  c.alpha0 = r.alpha0;
-  c.alpha1 = r.alpha1;
-  c.beta0 = r.beta0;
-  c.beta1 = r.beta1;
-  c.theta0 = r.theta0;
-  c.theta1 = r.theta1;
-  c.z_lift = r.z_lift;
-  c.match_xy = r.match_xy;
-  c.match_z = r.match_z;
-  c.match_size = r.match_size;
-  c.alpha_static = r.alpha_static;
-  return c;
-}
-
-RefinementConfig from_reconfigure(const InsMOSConfig& c) {
-  RefinementConfig r;
-  r.alpha0 = c.alpha0;
-  r.alpha1 = c.alpha1;
-  r.beta0 = c.beta0;
-  r.beta1 = c.beta1;
-  r.theta0 = c.theta0;
-  r.theta1 = c.theta1;
-  r.z_lift = c.z_lift;
-  r.match_xy = c.match_xy;
-  r.match_z = c.match_z;
-  r.match_size = c.match_size;
-  r.alpha_static = c.alpha_static;
-  return r;
 }
 
 std::string default_model_path() {
@@ -90,14 +59,8 @@ void InsMOSNodelet::onInit() {
 void InsMOSNodelet::load_model() {
   const std::string& path = settings_.segmenter.model_path;
   try {
-    segmenter_ = std::make_unique<Segmenter>(settings_.segmenter);
-    const RefinementConfig refinement = settings_.refinement.applied_to(segmenter_->refinement());
-    ros1::validate(refinement);
-    segmenter_->set_refinement(refinement);
-    refinement_in_use_ = refinement;
-  } catch (const ros1::ParameterError& e) {
-    NODELET_FATAL("bad parameter %s (with the model's defaults from %s)", e.what(), path.c_str());
-    throw;
+    segmenter_ = std::make_unique<Segmenter>(settings_.segmenter);  // the ~thresholds over the model's
+    refinement_in_use_ = segmenter_->refinement();
   } catch (const std::exception& e) {
     NODELET_FATAL("cannot load the model ~model = '%s': %s", path.c_str(), e.what());
     throw std::runtime_error("insmos: cannot load the model '" + path + "': " + e.what());
@@ -114,7 +77,7 @@ void InsMOSNodelet::start_reconfigure() {
   // in effect, which may be the model's, before the first callback.
   reconfigure_ = std::make_unique<dynamic_reconfigure::Server<InsMOSConfig>>(reconfigure_mutex_,
                                                                              getPrivateNodeHandle());
-  InsMOSConfig current = to_reconfigure(segmenter_->refinement());
+  InsMOSConfig current = ros1::to_reconfigure(segmenter_->refinement());
   reconfigure_->updateConfig(current);
   reconfigure_->setCallback(
       [this](InsMOSConfig& config, std::uint32_t level) { on_reconfigure(config, level); });
@@ -146,12 +109,7 @@ void InsMOSNodelet::start_ros_io() {
     status.add("decision", describe(segmenter_->model_info().decision));
     status.add("refine", settings_.segmenter.refine);
     std::lock_guard<std::mutex> lock(refinement_mutex_);
-    const RefinementConfig& r = refinement_in_use_;
-    status.addf("refinement alpha0 alpha1 beta0 beta1 theta0 theta1", "%g %g %g %d %d %d", r.alpha0, r.alpha1,
-                r.beta0, r.beta1, r.theta0, r.theta1);
-    status.addf("refinement z_lift match_xy match_z match_size", "%g %g %g %g", r.z_lift, r.match_xy,
-                r.match_z, r.match_size);
-    status.addf("refinement alpha_static", "%g", r.alpha_static);
+    for (const auto& [key, value] : ros1::refinement_diagnostics(refinement_in_use_)) status.add(key, value);
   });
   // Wall time: under use_sim_time a paused bag must not silence the diagnostics.
   diagnostics_timer_ = nh.createWallTimer(ros::WallDuration(options.diagnostic_period),
@@ -252,10 +210,10 @@ void InsMOSNodelet::check_tf_timeouts(const ros::WallTimerEvent&) {
 }
 
 void InsMOSNodelet::on_reconfigure(InsMOSConfig& config, std::uint32_t /*level*/) {
-  const RefinementConfig refinement = from_reconfigure(config);
+  RefinementConfig refinement;
   try {
-    ros1::validate(refinement);  // the .cfg ranges already clamp; this keeps one rule
-  } catch (const ros1::ParameterError& e) {
+    refinement = ros1::from_reconfigure(config);  // the .cfg ranges already clamp; this keeps one rule
+  } catch (const std::invalid_argument& e) {
     NODELET_ERROR("dynamic_reconfigure: %s; keeping the current thresholds", e.what());
     return;
   }

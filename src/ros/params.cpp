@@ -126,31 +126,7 @@ std::string strip_leading_slash(std::string frame) {
   return frame;
 }
 
-// The thresholds' ranges, shared by parameter reading and the check of the resolved config.
-constexpr double kMaxDistance = 100.0;  // m, match and lift distances
-constexpr int kMaxCount = 1000;         // cars, past scans, matches
-
 }  // namespace
-
-RefinementConfig RefinementOverrides::applied_to(RefinementConfig r) const {
-  if (alpha0) r.alpha0 = *alpha0;
-  if (alpha1) r.alpha1 = *alpha1;
-  if (beta0) r.beta0 = *beta0;
-  if (beta1) r.beta1 = *beta1;
-  if (theta0) r.theta0 = *theta0;
-  if (theta1) r.theta1 = *theta1;
-  if (z_lift) r.z_lift = *z_lift;
-  if (match_xy) r.match_xy = *match_xy;
-  if (match_z) r.match_z = *match_z;
-  if (match_size) r.match_size = *match_size;
-  if (alpha_static) r.alpha_static = *alpha_static;
-  return r;
-}
-
-bool RefinementOverrides::empty() const {
-  return !(alpha0 || alpha1 || beta0 || beta1 || theta0 || theta1 || z_lift || match_xy || match_z ||
-           match_size || alpha_static);
-}
 
 Settings read_settings(const XmlRpc::XmlRpcValue& params, const std::string& default_model) {
   Reader p(params);
@@ -162,22 +138,18 @@ Settings read_settings(const XmlRpc::XmlRpcValue& params, const std::string& def
   s.segmenter.num_threads = p.in_range("num_threads", p.integer("num_threads"), 1, 256).value_or(2);
   s.segmenter.refine = p.boolean("refine").value_or(true);
 
-  // Type checks here; ranges in validate(), the one table also used once the model's own
-  // defaults are known. Unset fields keep RefinementConfig's (valid) defaults, so an error
-  // names a parameter that was given.
-  RefinementOverrides& r = s.refinement;
-  r.alpha0 = p.number("alpha0");
-  r.alpha1 = p.number("alpha1");
-  r.beta0 = p.number("beta0");
-  r.beta1 = p.integer("beta1");
-  r.theta0 = p.integer("theta0");
-  r.theta1 = p.integer("theta1");
-  r.z_lift = p.number("z_lift");
-  r.match_xy = p.number("match_xy");
-  r.match_z = p.number("match_z");
-  r.match_size = p.number("match_size");
-  r.alpha_static = p.number("alpha_static");
-  validate(r.applied_to(RefinementConfig{}));
+  // The refinement's thresholds, row by row of the core's table: types here, ranges by the
+  // core (again once the model's own values are known, in the Segmenter). Unset ones stay the
+  // model's.
+  for (const RefinementParameter& t : refinement_parameters()) {
+    const std::optional<double> value = t.integer ? std::optional<double>(p.integer(t.name)) : p.number(t.name);
+    if (value) s.segmenter.refinement[t.name] = *value;
+  }
+  try {
+    apply_overrides(s.segmenter.refinement, RefinementConfig{});
+  } catch (const std::invalid_argument& e) {
+    throw ParameterError(std::string("~") + e.what());
+  }
 
   NodeOptions& n = s.node;
   n.odom_frame = strip_leading_slash(p.text("odom_frame").value_or(n.odom_frame));
@@ -195,24 +167,11 @@ Settings read_settings(const XmlRpc::XmlRpcValue& params, const std::string& def
 }
 
 void validate(const RefinementConfig& r) {
-  auto check = [](const char* name, double value, double low, double high) {
-    if (!(value >= low && value <= high)) {
-      std::ostringstream message;
-      message << "~" << name << ": expected a value in [" << low << ", " << high << "], got " << value;
-      throw ParameterError(message.str());
-    }
-  };
-  check("alpha0", r.alpha0, 0, 1);
-  check("alpha1", r.alpha1, 0, 1);
-  check("beta0", r.beta0, 0, 1);
-  check("beta1", r.beta1, 0, kMaxCount);
-  check("theta0", r.theta0, 0, kMaxCount);
-  check("theta1", r.theta1, 0, kMaxCount);
-  check("z_lift", r.z_lift, 0, kMaxDistance);
-  check("match_xy", r.match_xy, 0, kMaxDistance);
-  check("match_z", r.match_z, 0, kMaxDistance);
-  check("match_size", r.match_size, 0, kMaxDistance);
-  check("alpha_static", r.alpha_static, 0, 1);
+  try {
+    validate_refinement(r);
+  } catch (const std::invalid_argument& e) {
+    throw ParameterError(std::string("~") + e.what());
+  }
 }
 
 bool is_foreign_parameter(const std::string& name) {

@@ -30,20 +30,8 @@ struct NodeOptions {
   double diagnostic_period = 1.0;            // s (wall) between diagnostics
 };
 
-/// Refinement thresholds given as parameters; the rest come from the model's defaults, which
-/// are known only once the model is loaded.
-struct RefinementOverrides {
-  std::optional<double> alpha0, alpha1, beta0;
-  std::optional<int> beta1, theta0, theta1;
-  std::optional<double> z_lift, match_xy, match_z, match_size, alpha_static;
-
-  RefinementConfig applied_to(RefinementConfig model_defaults) const;
-  bool empty() const;
-};
-
 struct Settings {
-  SegmenterConfig segmenter;  // refinement left unset: see `refinement`
-  RefinementOverrides refinement;
+  SegmenterConfig segmenter;  // refinement: the thresholds given as parameters, by name
   NodeOptions node;
   std::vector<std::string> unknown;  // private parameters nobody reads (typos?), for a warning
 };
@@ -52,8 +40,7 @@ struct Settings {
 /// `default_model` is used when `model` is not given. Throws ParameterError.
 Settings read_settings(const XmlRpc::XmlRpcValue& params, const std::string& default_model);
 
-/// Throws ParameterError naming the threshold when a value is out of its range (after the
-/// overrides are applied to the model's defaults, which may themselves be odd).
+/// validate_refinement (the core's table) with its error as a ParameterError ("~alpha0: ...").
 void validate(const RefinementConfig& refinement);
 
 /// Private parameters that belong to other parts of the node (nodelet, roslaunch), so an

@@ -41,7 +41,7 @@ namespace {
 const char* kUsage =
     "usage: insmos_offline --model NAME.json --sequence SEQDIR --out OUTDIR [--threads N]\n"
     "                      [--first A] [--last B] [--no-refine] [--network-out NET]\n"
-    "                      [--n-scans N]\n"
+    "                      [--n-scans N] [--refinement NAME=VALUE]...\n"
     "                      [--progress-every K] [--quiet]\n"
     "\n"
     "Runs the InsMOS C++ core over the scans A..B (default: all) of a SemanticKITTI-layout\n"
@@ -55,6 +55,9 @@ const char* kUsage =
     "  --network-out NET   also write NET/predictions/NNNNNN.label: the labels before\n"
     "                      refinement, from the same pass\n"
     "  --n-scans N         window length (default: the model's)\n"
+    "  --refinement NAME=VALUE\n"
+    "                      a refinement threshold over the model's (alpha0, beta0, theta1, ...:\n"
+    "                      include/insmos/refinement_parameters.def; range-checked)\n"
     "  --progress-every K  without a terminal, a progress line every K scans (default 10)\n"
     "  --quiet             no progress output\n";
 
@@ -69,6 +72,7 @@ struct Args {
   bool refine = true;
   std::string network_out;
   std::optional<int> n_scans;
+  RefinementOverrides refinement;
   int progress_every = 10;
   bool quiet = false;
 };
@@ -115,6 +119,23 @@ Args parse_args(int argc, char** argv) {
     } else if (arg == "--n-scans") {
       a.n_scans = static_cast<int>(parse_long(arg, value()));
       if (*a.n_scans < 1) throw UsageError("--n-scans must be >= 1");
+    } else if (arg == "--refinement") {
+      const std::string setting = value();
+      const std::size_t eq = setting.find('=');
+      if (eq == std::string::npos) throw UsageError("--refinement expects NAME=VALUE, got '" + setting + "'");
+      const std::string name = setting.substr(0, eq), number = setting.substr(eq + 1);
+      try {
+        std::size_t used = 0;
+        a.refinement[name] = std::stod(number, &used);
+        if (used != number.size()) throw std::invalid_argument("trailing characters");
+      } catch (const std::exception&) {
+        throw UsageError("--refinement " + name + " expects a number, got '" + number + "'");
+      }
+      try {
+        apply_overrides(a.refinement, RefinementConfig{});  // the name and the range, before the model loads
+      } catch (const std::invalid_argument& e) {
+        throw UsageError(std::string("--refinement ") + e.what());
+      }
     } else if (arg == "--progress-every") {
       a.progress_every = static_cast<int>(parse_long(arg, value()));
       if (a.progress_every < 1) throw UsageError("--progress-every must be >= 1");
@@ -197,6 +218,7 @@ int run(const Args& args) {
     config.num_threads = args.threads;
     config.refine = args.refine;
     config.n_scans = args.n_scans;
+    config.refinement = args.refinement;
     segmenter = std::make_unique<Segmenter>(config);
   } catch (const std::exception& e) {
     std::fprintf(stderr, "insmos_offline: bad model: %s\n", e.what());

@@ -327,6 +327,18 @@ TEST_F(ModelLoader, AlphaStaticIsOffWhenAnOlderModelLacksIt) {
   EXPECT_ERROR_HAS(error_of(v.write(dir_)), "config.refinement.alpha_static: expected a number");
 }
 
+TEST_F(ModelLoader, RefinementValuesAreRangeChecked) {
+  TinyModel t;
+  t.header["config"]["refinement"]["alpha0"] = 1.5;
+  EXPECT_ERROR_HAS(error_of(t.write(dir_)), "config.refinement.alpha0: expected a value in [0, 1], got 1.5");
+  TinyModel u;
+  u.header["config"]["refinement"]["theta0"] = 2.5;
+  EXPECT_ERROR_HAS(error_of(u.write(dir_)), "config.refinement.theta0: expected an integer");
+  TinyModel v;
+  v.header["config"]["refinement"].erase("beta0");
+  EXPECT_ERROR_HAS(error_of(v.write(dir_)), "config.refinement.beta0: field is missing");
+}
+
 TEST_F(ModelLoader, NonFiniteWeightAndBadOffsets) {
   TinyModel t;
   t.values["detector.head.heatmap.bias"][1] = NAN;

@@ -314,7 +314,7 @@ TEST(Refinement, APointMayBelongToSeveralBoxes) {
   const auto sets = box_point_sets(xyz, boxes, 0.0);
   EXPECT_EQ(sets[0], (std::vector<int64_t>{0, 1}));
   EXPECT_EQ(sets[1], (std::vector<int64_t>{0, 2}));
-  EXPECT_EQ(box_owners(xyz, boxes, 0.0), (std::vector<int32_t>{0, 0, 1}));  // the first box wins
+  EXPECT_EQ(points_in_boxes(xyz, boxes, 0.0), (std::vector<int32_t>{0, 0, 1}));  // the first box wins
   const RefinementOutput out = refine(xyz, {1, 1, 0}, {0.9, 0.9, 0.0}, boxes, Eigen::Matrix4d::Identity(), {}, CFG);
   EXPECT_EQ(out.box_moving, (std::vector<uint8_t>{1, 0}));  // box 1: 1 of 2
   EXPECT_EQ(out.moving, (std::vector<uint8_t>{1, 1, 0}));
@@ -352,7 +352,7 @@ TEST(Refinement, GridGivesTheBruteForceSets) {
   boxes.push_back(box_at({-60, -30, 0}, ObjectClass::Car, {5, 5, 5}));
   boxes.push_back(box_at({200, 0, 0}, ObjectClass::Car, {5, 5, 5}));
   const auto sets = box_point_sets(pts, boxes, 0.03);
-  const auto owner = box_owners(pts, boxes, 0.03);
+  const auto owner = points_in_boxes(pts, boxes, 0.03);
   std::vector<int32_t> brute_owner(static_cast<std::size_t>(pts.rows()), -1);
   int64_t total = 0;
   for (std::size_t k = 0; k < boxes.size(); ++k) {
@@ -370,7 +370,7 @@ TEST(Refinement, GridGivesTheBruteForceSets) {
   EXPECT_GT(total, 1000);
   EXPECT_EQ(owner, brute_owner);
   // the float overload reads the first n rows only
-  const auto first = box_owners(pts, boxes, 0.03, 100);
+  const auto first = points_in_boxes(pts, boxes, 0.03, 100);
   EXPECT_EQ(first, std::vector<int32_t>(brute_owner.begin(), brute_owner.begin() + 100));
 }
 

@@ -18,7 +18,7 @@
 
 #include <gtest/gtest.h>
 
-#include "insmos/refinement.hpp"  // inside_box
+#include "insmos/box_ops.hpp"  // inside_box
 
 namespace insmos {
 namespace {
@@ -302,7 +302,7 @@ TEST(Segmenter, ConfigurationAndErrors) {
   RefinementConfig rc;
   rc.alpha0 = 0.9;
   rc.z_lift = 0.1;
-  c.refinement = rc;
+  c.refinement = {{"alpha0", rc.alpha0}, {"z_lift", rc.z_lift}};
   Segmenter seg(c);
   EXPECT_EQ(seg.n_scans(), 2);
   EXPECT_EQ(seg.refinement().alpha0, 0.9);

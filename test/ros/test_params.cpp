@@ -32,8 +32,7 @@ TEST(Params, DefaultsWithoutParameters) {
     EXPECT_FALSE(s.segmenter.n_scans.has_value());  // the model's
     EXPECT_EQ(s.segmenter.num_threads, 2);
     EXPECT_TRUE(s.segmenter.refine);
-    EXPECT_FALSE(s.segmenter.refinement.has_value());
-    EXPECT_TRUE(s.refinement.empty());
+    EXPECT_TRUE(s.segmenter.refinement.empty());  // the model's thresholds
     EXPECT_EQ(s.node.odom_frame, "odom");
     EXPECT_EQ(s.node.intensity_field, "intensity");
     EXPECT_FLOAT_EQ(s.node.intensity_scale, 1.0f);
@@ -77,7 +76,7 @@ TEST(Params, EveryParameterIsRead) {
   RefinementConfig model;
   model.alpha1 = 0.35;
   model.theta0 = 8;
-  const RefinementConfig r = s.refinement.applied_to(model);
+  const RefinementConfig r = apply_overrides(s.segmenter.refinement, model);
   EXPECT_DOUBLE_EQ(r.alpha0, 0.7);
   EXPECT_DOUBLE_EQ(r.alpha1, 0.35);  // not given: the model's
   EXPECT_EQ(r.theta0, 4);
