@@ -22,17 +22,17 @@ using PointsXYZI = Eigen::Matrix<float, Eigen::Dynamic, 4, Eigen::RowMajor>;
 
 // ---------------------------------------------------------------- labels
 // MOS classes of the network's three logits (same numbering as the Python side).
-enum class MosClass : std::uint8_t { Unlabeled = 0, Static = 1, Moving = 2 };
+enum class MosClass : std::uint8_t { kUnlabeled = 0, kStatic = 1, kMoving = 2 };
 
 // The public LiDAR-MOS benchmark's mapping: 0, 1 -> unlabeled; 251-259 -> moving; else static.
 constexpr MosClass mos_class(std::uint16_t semantic) {
-  if (semantic <= 1) return MosClass::Unlabeled;
-  if (semantic >= 251 && semantic <= 259) return MosClass::Moving;
-  return MosClass::Static;
+  if (semantic <= 1) return MosClass::kUnlabeled;
+  if (semantic >= 251 && semantic <= 259) return MosClass::kMoving;
+  return MosClass::kStatic;
 }
 
 // ---------------------------------------------------------------- boxes
-enum class ObjectClass : std::uint8_t { Car = 0, Pedestrian = 1, Cyclist = 2 };
+enum class ObjectClass : std::uint8_t { kCar = 0, kPedestrian = 1, kCyclist = 2 };
 constexpr std::size_t kNumObjectClasses = 3;
 const char* class_name(ObjectClass cls);
 std::optional<ObjectClass> parse_class(std::string_view name);
@@ -40,7 +40,7 @@ std::optional<ObjectClass> parse_class(std::string_view name);
 // A 3D box in the sensor frame: centre (z is the centre too), length along the heading, width,
 // height, heading in radians.
 struct Box {
-  ObjectClass cls = ObjectClass::Car;
+  ObjectClass cls = ObjectClass::kCar;
   double score = 1.0;
   bool moving = false;
   Eigen::Vector3d center = Eigen::Vector3d::Zero();

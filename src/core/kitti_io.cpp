@@ -261,7 +261,7 @@ void write_prediction(const fs::path& path, const std::vector<std::uint8_t>& mov
 
 void write_prediction(const fs::path& path, const std::vector<MosClass>& classes) {
   write_prediction_impl(path, classes.size(),
-                        [&](std::size_t i) { return classes[i] == MosClass::Moving; });
+                        [&](std::size_t i) { return classes[i] == MosClass::kMoving; });
 }
 
 // ---------------------------------------------------------------- calibration

@@ -39,7 +39,7 @@ RefinementOutput apply_rules(const std::vector<std::vector<int64_t>>& members, c
       share = static_cast<double>(m) / static_cast<double>(idx.size());  // moving[idx].mean()
     }
     if (share > cfg.alpha0) state[k] = 1;
-    if (boxes[k].cls == ObjectClass::Car) {
+    if (boxes[k].cls == ObjectClass::kCar) {
       if (share > cfg.alpha1) ++moving_cars;
       if (!idx.empty()) {
         int64_t confident = 0;

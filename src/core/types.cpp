@@ -4,9 +4,9 @@ namespace insmos {
 
 const char* class_name(ObjectClass cls) {
   switch (cls) {
-    case ObjectClass::Car: return "Car";
-    case ObjectClass::Pedestrian: return "Pedestrian";
-    case ObjectClass::Cyclist: return "Cyclist";
+    case ObjectClass::kCar: return "Car";
+    case ObjectClass::kPedestrian: return "Pedestrian";
+    case ObjectClass::kCyclist: return "Cyclist";
   }
   return "?";
 }

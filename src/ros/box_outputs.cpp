@@ -22,8 +22,8 @@ geometry_msgs::Pose box_pose(const Box& box) {
 
 bool selected(const Box& box, BoxSelection selection) {
   switch (selection) {
-    case BoxSelection::Moving: return box.moving;
-    case BoxSelection::Static: return !box.moving;
+    case BoxSelection::kMoving: return box.moving;
+    case BoxSelection::kStatic: return !box.moving;
     default: return true;
   }
 }

@@ -27,7 +27,7 @@ using BoundingBoxMsg = insmos::BoundingBox;
 using BoundingBoxArrayMsg = insmos::BoundingBoxArray;
 #endif
 
-enum class BoxSelection { All, Moving, Static };
+enum class BoxSelection { kAll, kMoving, kStatic };
 
 /// Every box (of the selection) with its own header = `header` (the cloud's), label = class id,
 /// value = score, pose = centre + yaw about z, dimensions = l, w, h.

@@ -12,7 +12,7 @@
 #include "box_outputs.hpp"
 #include "refinement_params.hpp"
 
-namespace insmos {
+namespace insmos::ros1 {
 namespace {
 
 double ms_between(std::chrono::steady_clock::time_point a, std::chrono::steady_clock::time_point b) {
@@ -153,7 +153,7 @@ void InsMOSNodelet::on_tf_ready(const CloudConstPtr& cloud) {
     job.pose = tf2::transformToEigen(
         tf_buffer_->lookupTransform(settings_.node.odom_frame, cloud->header.frame_id, cloud->header.stamp));
   } catch (const tf2::TransformException& e) {
-    drop(ros1::DropReason::TfLookupFailed, *cloud, e.what());
+    drop(ros1::DropReason::kTfLookupFailed, *cloud, e.what());
     return;
   }
   std::optional<Job> overrun;
@@ -167,7 +167,7 @@ void InsMOSNodelet::on_tf_ready(const CloudConstPtr& cloud) {
   }
   jobs_changed_.notify_one();
   if (overrun) {
-    drop(ros1::DropReason::Overloaded, *overrun->cloud,
+    drop(ros1::DropReason::kOverloaded, *overrun->cloud,
          "the core is slower than the input; " + std::to_string(settings_.node.queue_size) +
              " newer scans were waiting (~queue_size)");
   }
@@ -178,13 +178,13 @@ void InsMOSNodelet::on_tf_failure(const CloudConstPtr& cloud,
   if (!waiting_for_tf_.erase(cloud.get())) return;  // timed out before: counted already
   switch (reason) {
     case tf2_ros::filter_failure_reasons::EmptyFrameID:
-      drop(ros1::DropReason::MalformedCloud, *cloud, "empty header.frame_id");
+      drop(ros1::DropReason::kMalformedCloud, *cloud, "empty header.frame_id");
       break;
     case tf2_ros::filter_failure_reasons::OutTheBack:
-      drop(ros1::DropReason::TfTooOld, *cloud, "stamp is older than the tf buffer holds");
+      drop(ros1::DropReason::kTfTooOld, *cloud, "stamp is older than the tf buffer holds");
       break;
     default:
-      drop(ros1::DropReason::TfUnavailable, *cloud,
+      drop(ros1::DropReason::kTfUnavailable, *cloud,
            "tf2_ros::MessageFilter gave up (too many scans were waiting for tf, or the transform "
            "failed)");
   }
@@ -200,7 +200,7 @@ void InsMOSNodelet::check_tf_timeouts(const ros::WallTimerEvent&) {
     }
     std::string why;
     tf_buffer_->canTransform(settings_.node.odom_frame, it->second.frame, it->second.stamp, &why);
-    stats_.dropped(ros1::DropReason::TfTimeout);
+    stats_.dropped(ros1::DropReason::kTfTimeout);
     NODELET_WARN_THROTTLE(1.0, "dropped a scan (frame '%s', stamp %.3f): no tf %s -> %s within "
                           "~tf_timeout = %.2f s: %s", it->second.frame.c_str(), it->second.stamp.toSec(),
                           settings_.node.odom_frame.c_str(), it->second.frame.c_str(),
@@ -261,7 +261,7 @@ void InsMOSNodelet::process(const Job& job) {
   try {
     converted = ros1::to_points(cloud, {settings_.node.intensity_field, settings_.node.intensity_scale});
   } catch (const ros1::MalformedCloud& e) {
-    drop(ros1::DropReason::MalformedCloud, cloud, e.what());
+    drop(ros1::DropReason::kMalformedCloud, cloud, e.what());
     return;
   }
   if (!converted.has_intensity && !settings_.node.intensity_field.empty() && converted.points.rows() > 0) {
@@ -282,7 +282,7 @@ void InsMOSNodelet::process(const Job& job) {
                                std::to_string(n) + " points");
       }
     } catch (const std::exception& e) {
-      drop(ros1::DropReason::CoreException, cloud, e.what());
+      drop(ros1::DropReason::kCoreException, cloud, e.what());
       return;
     }
   }
@@ -324,9 +324,9 @@ void InsMOSNodelet::publish(const Job& job, const ros1::ConvertedCloud& converte
     labeled_points_pub_.publish(ros1::labeled_cloud(header, cloud.width, cloud.height, converted.points, result));
   }
   const std::pair<ros::Publisher*, ros1::BoxSelection> box_topics[] = {
-      {&boxes_pub_, ros1::BoxSelection::All},
-      {&moving_boxes_pub_, ros1::BoxSelection::Moving},
-      {&static_boxes_pub_, ros1::BoxSelection::Static}};
+      {&boxes_pub_, ros1::BoxSelection::kAll},
+      {&moving_boxes_pub_, ros1::BoxSelection::kMoving},
+      {&static_boxes_pub_, ros1::BoxSelection::kStatic}};
   for (const auto& [pub, selection] : box_topics) {
     if (pub->getNumSubscribers()) pub->publish(ros1::boxes_message(header, result.boxes, selection));
   }
@@ -335,6 +335,6 @@ void InsMOSNodelet::publish(const Job& job, const ros1::ConvertedCloud& converte
   }
 }
 
-}  // namespace insmos
+}  // namespace insmos::ros1
 
-PLUGINLIB_EXPORT_CLASS(insmos::InsMOSNodelet, nodelet::Nodelet)
+PLUGINLIB_EXPORT_CLASS(insmos::ros1::InsMOSNodelet, nodelet::Nodelet)

@@ -36,7 +36,7 @@
 #include "params.hpp"
 #include "scan_stats.hpp"
 
-namespace insmos {
+namespace insmos::ros1 {
 
 class InsMOSNodelet : public nodelet::Nodelet {
  public:
@@ -109,4 +109,4 @@ class InsMOSNodelet : public nodelet::Nodelet {
   std::thread processing_thread_;  // last: started after everything it uses exists
 };
 
-}  // namespace insmos
+}  // namespace insmos::ros1

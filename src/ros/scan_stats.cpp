@@ -18,13 +18,13 @@ std::array<double, std::size(kLatencyNames)> latency_values(const ScanLatency& l
 
 const char* reason_name(DropReason reason) {
   switch (reason) {
-    case DropReason::TfTimeout: return "tf_timeout";
-    case DropReason::TfUnavailable: return "tf_unavailable";
-    case DropReason::TfTooOld: return "tf_too_old";
-    case DropReason::TfLookupFailed: return "tf_lookup_failed";
-    case DropReason::MalformedCloud: return "malformed_cloud";
-    case DropReason::Overloaded: return "overloaded";
-    case DropReason::CoreException: return "core_exception";
+    case DropReason::kTfTimeout: return "tf_timeout";
+    case DropReason::kTfUnavailable: return "tf_unavailable";
+    case DropReason::kTfTooOld: return "tf_too_old";
+    case DropReason::kTfLookupFailed: return "tf_lookup_failed";
+    case DropReason::kMalformedCloud: return "malformed_cloud";
+    case DropReason::kOverloaded: return "overloaded";
+    case DropReason::kCoreException: return "core_exception";
     default: return "unknown";
   }
 }

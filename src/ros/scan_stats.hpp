@@ -18,13 +18,13 @@
 namespace insmos::ros1 {
 
 enum class DropReason {
-  TfTimeout,       // its tf (odom_frame -> cloud frame at the stamp) did not come within tf_timeout
-  TfUnavailable,   // tf2_ros::MessageFilter gave up (queue full of scans waiting for tf, or failed)
-  TfTooOld,        // stamp older than the tf buffer (MessageFilter: OutTheBack)
-  TfLookupFailed,  // MessageFilter said ready but lookupTransform threw
-  MalformedCloud,  // unreadable layout, or an empty frame_id
-  Overloaded,      // the core was busy and queue_size newer scans were waiting
-  CoreException,   // Segmenter::process threw
+  kTfTimeout,       // its tf (odom_frame -> cloud frame at the stamp) did not come within tf_timeout
+  kTfUnavailable,   // tf2_ros::MessageFilter gave up (queue full of scans waiting for tf, or failed)
+  kTfTooOld,        // stamp older than the tf buffer (MessageFilter: OutTheBack)
+  kTfLookupFailed,  // MessageFilter said ready but lookupTransform threw
+  kMalformedCloud,  // unreadable layout, or an empty frame_id
+  kOverloaded,      // the core was busy and queue_size newer scans were waiting
+  kCoreException,   // Segmenter::process threw
   kCount
 };
 const char* reason_name(DropReason reason);  // "tf_timeout", ... (diagnostic keys "dropped: <name>")

@@ -194,15 +194,15 @@ TEST(KittiLabels, Errors) {
 }
 
 TEST(KittiLabels, MosMapping) {
-  EXPECT_EQ(mos_class(0), MosClass::Unlabeled);
-  EXPECT_EQ(mos_class(1), MosClass::Unlabeled);
+  EXPECT_EQ(mos_class(0), MosClass::kUnlabeled);
+  EXPECT_EQ(mos_class(1), MosClass::kUnlabeled);
   for (std::uint16_t id : {9, 10, 40, 44, 48, 50, 70, 80, 99, 250, 260, 1000}) {
-    EXPECT_EQ(mos_class(id), MosClass::Static) << id;
+    EXPECT_EQ(mos_class(id), MosClass::kStatic) << id;
   }
-  for (std::uint16_t id = 251; id <= 259; ++id) EXPECT_EQ(mos_class(id), MosClass::Moving) << id;
+  for (std::uint16_t id = 251; id <= 259; ++id) EXPECT_EQ(mos_class(id), MosClass::kMoving) << id;
   EXPECT_EQ(mos_classes({0, 9, 252}),
-            (std::vector<MosClass>{MosClass::Unlabeled, MosClass::Static, MosClass::Moving}));
-  static_assert(static_cast<int>(MosClass::Moving) == 2, "same numbering as the Python side");
+            (std::vector<MosClass>{MosClass::kUnlabeled, MosClass::kStatic, MosClass::kMoving}));
+  static_assert(static_cast<int>(MosClass::kMoving) == 2, "same numbering as the Python side");
 }
 
 TEST(KittiLabels, PredictionFiles) {
@@ -210,8 +210,8 @@ TEST(KittiLabels, PredictionFiles) {
   const std::vector<std::uint16_t> expected = {9, 251, 9, 251};
   write_prediction(tmp / "a.label", std::vector<bool>{false, true, false, true});
   write_prediction(tmp / "b.label", std::vector<std::uint8_t>{0, 1, 0, 7});
-  write_prediction(tmp / "c.label", std::vector<MosClass>{MosClass::Unlabeled, MosClass::Moving,
-                                                          MosClass::Static, MosClass::Moving});
+  write_prediction(tmp / "c.label", std::vector<MosClass>{MosClass::kUnlabeled, MosClass::kMoving,
+                                                          MosClass::kStatic, MosClass::kMoving});
   for (const char* name : {"a.label", "b.label", "c.label"}) {
     const Labels labels = read_labels(tmp / name);
     EXPECT_EQ(labels.semantic, expected) << name;
@@ -325,9 +325,9 @@ TEST(KittiTimes, RoundTripAndErrors) {
 TEST(KittiBoxes, RoundTripAndPythonFormat) {
   TempDir tmp;
   std::vector<Box> boxes(3);
-  boxes[0] = {ObjectClass::Car, 0.9, true, {1.0, -2.5, -0.8}, {4.2, 1.8, 1.5}, 0.25};
-  boxes[1] = {ObjectClass::Pedestrian, 1.0, false, {10.125, 3.0, -1.0}, {0.6, 0.7, 1.8}, -1.5};
-  boxes[2] = {ObjectClass::Cyclist, 0.333333333, true, {-5, -6, -7}, {1.9, 0.6, 1.7}, 1.5707963};
+  boxes[0] = {ObjectClass::kCar, 0.9, true, {1.0, -2.5, -0.8}, {4.2, 1.8, 1.5}, 0.25};
+  boxes[1] = {ObjectClass::kPedestrian, 1.0, false, {10.125, 3.0, -1.0}, {0.6, 0.7, 1.8}, -1.5};
+  boxes[2] = {ObjectClass::kCyclist, 0.333333333, true, {-5, -6, -7}, {1.9, 0.6, 1.7}, 1.5707963};
   const fs::path path = tmp / "boxes/000007.txt";
   write_boxes(path, boxes);
   const std::string text = read_text(path);
@@ -349,8 +349,8 @@ TEST(KittiBoxes, RoundTripAndPythonFormat) {
 }
 
 TEST(KittiBoxes, ClassNames) {
-  EXPECT_STREQ(class_name(ObjectClass::Pedestrian), "Pedestrian");
-  EXPECT_EQ(parse_class("Cyclist"), ObjectClass::Cyclist);
+  EXPECT_STREQ(class_name(ObjectClass::kPedestrian), "Pedestrian");
+  EXPECT_EQ(parse_class("Cyclist"), ObjectClass::kCyclist);
   EXPECT_FALSE(parse_class("car").has_value());
   EXPECT_FALSE(parse_class("Truck").has_value());
 }
@@ -507,7 +507,7 @@ TEST_F(RealKitti, LabelsOfScans0To2) {
     ASSERT_EQ(labels.size(), static_cast<std::size_t>(points.rows()));
     std::size_t moving = 0;
     for (std::uint16_t id : labels.semantic) {
-      if (mos_class(id) == MosClass::Moving) {
+      if (mos_class(id) == MosClass::kMoving) {
         ++moving;
         EXPECT_EQ(id, 255);  // the only moving object: one motorcyclist
       }

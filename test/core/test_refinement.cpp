@@ -29,7 +29,7 @@ PointsXYZd cluster(const Eigen::Vector3d& centre, int n = 40, unsigned seed = 0)
   return p;
 }
 
-Box box_at(const Eigen::Vector3d& centre, ObjectClass cls = ObjectClass::Car,
+Box box_at(const Eigen::Vector3d& centre, ObjectClass cls = ObjectClass::kCar,
            const Eigen::Vector3d& size = Eigen::Vector3d(4.0, 2.0, 1.6)) {
   Box b;
   b.cls = cls;
@@ -48,7 +48,7 @@ struct Scene {
 
 // n_boxes clusters of 40 points; the first moving_share of each cluster's points move.
 Scene scene(int n_boxes, const std::vector<double>& moving_share, std::vector<ObjectClass> labels = {}) {
-  if (labels.empty()) labels.assign(static_cast<std::size_t>(n_boxes), ObjectClass::Car);
+  if (labels.empty()) labels.assign(static_cast<std::size_t>(n_boxes), ObjectClass::kCar);
   Scene s;
   s.xyz.resize(40 * n_boxes, 3);
   for (int k = 0; k < n_boxes; ++k) {
@@ -130,8 +130,8 @@ TEST(Refinement, Rule2HighlyDynamicScenePromotesCarsWithLowConfidence) {
 }
 
 TEST(Refinement, Rule2OnlyAppliesToCars) {
-  std::vector<ObjectClass> labels(6, ObjectClass::Car);
-  labels.push_back(ObjectClass::Pedestrian);
+  std::vector<ObjectClass> labels(6, ObjectClass::kCar);
+  labels.push_back(ObjectClass::kPedestrian);
   const Scene s = scene(7, std::vector<double>(7, 0.4), labels);
   const std::vector<double> prob(s.moving.size(), 1e-4);
   const RefinementOutput out = refine(s.xyz, s.moving, prob, s.boxes, Eigen::Matrix4d::Identity(), {}, CFG);
@@ -207,7 +207,7 @@ TEST(Refinement, AlphaStaticMakesAMostlyStaticBoxStaticAndZeroSwitchesItOff) {
 
 TEST(Refinement, APointInAMovingAndAStaticBoxStaysMoving) {
   Scene s = scene(1, {1.0});
-  const Box inner = box_at({1.0, 0.0, 0.0}, ObjectClass::Car, {1.6, 2.0, 1.6});  // over the cluster's right part
+  const Box inner = box_at({1.0, 0.0, 0.0}, ObjectClass::kCar, {1.6, 2.0, 1.6});  // over the cluster's right part
   const std::vector<int64_t> shared = box_point_sets(s.xyz, {inner}, CFG.z_lift)[0];
   for (int64_t i : shared) s.moving[static_cast<std::size_t>(i)] = 0;  // the inner box: no moving point
   RefinementConfig cfg = CFG;
@@ -309,8 +309,8 @@ TEST(Refinement, APointMayBelongToSeveralBoxes) {
   xyz << 0.0, 0, 0,  // in both
       -1.5, 0, 0,    // only in box 0
       1.5, 0, 0;     // only in box 1
-  std::vector<Box> boxes{box_at({-0.5, 0, 0}, ObjectClass::Pedestrian, {2.5, 1, 1}),
-                         box_at({0.5, 0, 0}, ObjectClass::Pedestrian, {2.5, 1, 1})};
+  std::vector<Box> boxes{box_at({-0.5, 0, 0}, ObjectClass::kPedestrian, {2.5, 1, 1}),
+                         box_at({0.5, 0, 0}, ObjectClass::kPedestrian, {2.5, 1, 1})};
   const auto sets = box_point_sets(xyz, boxes, 0.0);
   EXPECT_EQ(sets[0], (std::vector<int64_t>{0, 1}));
   EXPECT_EQ(sets[1], (std::vector<int64_t>{0, 2}));
@@ -321,7 +321,7 @@ TEST(Refinement, APointMayBelongToSeveralBoxes) {
 }
 
 TEST(Refinement, InsideBoxIsTheRotatedLiftedBox) {
-  Box b = box_at({10, 5, 0}, ObjectClass::Car, {4, 2, 2});
+  Box b = box_at({10, 5, 0}, ObjectClass::kCar, {4, 2, 2});
   b.yaw = M_PI / 2;  // length along y
   EXPECT_TRUE(inside_box({10, 6.9, 0}, b));
   EXPECT_FALSE(inside_box({11.1, 5, 0}, b));
@@ -349,8 +349,8 @@ TEST(Refinement, GridGivesTheBruteForceSets) {
     boxes.push_back(b);
   }
   // boxes at the edges of the points' extent and beyond
-  boxes.push_back(box_at({-60, -30, 0}, ObjectClass::Car, {5, 5, 5}));
-  boxes.push_back(box_at({200, 0, 0}, ObjectClass::Car, {5, 5, 5}));
+  boxes.push_back(box_at({-60, -30, 0}, ObjectClass::kCar, {5, 5, 5}));
+  boxes.push_back(box_at({200, 0, 0}, ObjectClass::kCar, {5, 5, 5}));
   const auto sets = box_point_sets(pts, boxes, 0.03);
   const auto owner = points_in_boxes(pts, boxes, 0.03);
   std::vector<int32_t> brute_owner(static_cast<std::size_t>(pts.rows()), -1);

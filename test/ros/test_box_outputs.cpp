@@ -17,14 +17,14 @@ std_msgs::Header cloud_header() {
 
 std::vector<Box> two_boxes() {
   Box car;
-  car.cls = ObjectClass::Car;
+  car.cls = ObjectClass::kCar;
   car.score = 0.8;
   car.moving = true;
   car.center = {10, -2, -0.5};
   car.size = {4.2, 1.8, 1.5};
   car.yaw = M_PI / 2;
   Box walker;
-  walker.cls = ObjectClass::Pedestrian;
+  walker.cls = ObjectClass::kPedestrian;
   walker.score = 0.4;
   walker.center = {3, 4, -0.9};
   walker.size = {0.6, 0.6, 1.7};
@@ -39,7 +39,7 @@ TEST(BoxOutputs, JskMd5sums) {
 
 TEST(BoxOutputs, BoxesMessage) {
   const auto header = cloud_header();
-  const auto all = boxes_message(header, two_boxes(), BoxSelection::All);
+  const auto all = boxes_message(header, two_boxes(), BoxSelection::kAll);
   ASSERT_EQ(all.boxes.size(), 2u);
   EXPECT_EQ(all.header.frame_id, "velodyne");
   const auto& car = all.boxes[0];
@@ -55,8 +55,8 @@ TEST(BoxOutputs, BoxesMessage) {
   EXPECT_NEAR(car.pose.orientation.w, std::sqrt(0.5), 1e-12);
   EXPECT_EQ(all.boxes[1].label, 1u);
 
-  const auto moving = boxes_message(header, two_boxes(), BoxSelection::Moving);
-  const auto still = boxes_message(header, two_boxes(), BoxSelection::Static);
+  const auto moving = boxes_message(header, two_boxes(), BoxSelection::kMoving);
+  const auto still = boxes_message(header, two_boxes(), BoxSelection::kStatic);
   ASSERT_EQ(moving.boxes.size(), 1u);
   ASSERT_EQ(still.boxes.size(), 1u);
   EXPECT_EQ(moving.boxes[0].label, 0u);

@@ -22,6 +22,7 @@ Scores are the moving IoU over the counted scans (labelled, from ``--warmup`` on
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -31,7 +32,7 @@ from tqdm import tqdm
 
 from .data.kitti import Sequence
 from .decision import Decision
-from .export import load_exported
+from .export import load_exported, portable_path
 from .metrics import MovingIoU
 from .refinement import Refiner, box_point_sets
 from .segmenter import Segmenter
@@ -147,8 +148,13 @@ def calibrate(model_json, val_sequences, warmup: int = 9, scans: int | None = 40
                for i in top for c in refinement_candidates(refinement)]
     best = max(refined, key=lambda row: row["iou"])  # first of equals: the better decision, the model's own values
     chosen = table[best["decision"]]
+    # Provenance relative to the data root (the folder above the splits: ROOT/SPLIT/sequences/XX),
+    # named by its folder name, never one machine's absolute paths.
+    resolved = [Path(s).resolve() for s in val_sequences]
+    data_root = Path(os.path.commonpath([p.parents[2] if len(p.parents) > 2 else p.parent for p in resolved]))
     result = dict(
-        validation=[str(s) for s in val_sequences], warmup=warmup, scans=scans,
+        data_root=data_root.name, validation=[portable_path(p, data_root) for p in resolved], warmup=warmup,
+        scans=scans,
         scans_counted=sum(r.counted for rows in records for r in rows),
         decisions=[dict(describe=describe(row["decision"]), **row["decision"].to_cfg(), iou=row["iou"]) for row in table],
         chosen=chosen["decision"].to_cfg(), network_iou=chosen["iou"], argmax_iou=table[0]["iou"],

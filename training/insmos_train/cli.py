@@ -60,12 +60,12 @@ def _predict(args) -> int:
 
 
 def _export(args) -> int:
-    from .export import export_model, load_any, load_checkpoint, write_fixtures
+    from .export import export_model, load_any, load_checkpoint, portable_path, write_fixtures
 
     model = load_any(args.checkpoint)
     info = {}
     if Path(args.checkpoint).suffix == ".pt":
-        info = dict(checkpoint=str(args.checkpoint), **load_checkpoint(args.checkpoint).get("info", {}))
+        info = dict(checkpoint=portable_path(args.checkpoint), **load_checkpoint(args.checkpoint).get("info", {}))
     if args.note:
         info["note"] = args.note
     json_path, st_path = export_model(model, args.out, info)

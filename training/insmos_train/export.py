@@ -58,6 +58,18 @@ def exported_tensors(model: InsMOS) -> dict[str, torch.Tensor]:
             if not name.endswith("num_batches_tracked")}
 
 
+def portable_path(path, root=None) -> str:
+    """A path as a model file records it (provenance): relative to ``root`` when it lies inside,
+    else by name (its folder and file name), never one machine's absolute path."""
+    p = Path(path).resolve()
+    if root is not None:
+        try:
+            return p.relative_to(Path(root).resolve()).as_posix()
+        except ValueError:
+            pass
+    return Path(p.parent.name, p.name).as_posix()
+
+
 def export_model(model: InsMOS, out_json, training_info: dict | None = None) -> tuple[Path, Path]:
     out_json = Path(out_json)
     if out_json.suffix != ".json":

@@ -15,7 +15,7 @@
 int main(int argc, char** argv) {
   ros::init(argc, argv, "insmos");
   const boost::function<boost::shared_ptr<nodelet::Nodelet>(const std::string&)> create =
-      [](const std::string&) { return boost::make_shared<insmos::InsMOSNodelet>(); };
+      [](const std::string&) { return boost::make_shared<insmos::ros1::InsMOSNodelet>(); };
   nodelet::Loader loader(create);
   // The nodelet takes the node's name, so its ~parameters and ~topics are the node's own.
   const nodelet::M_string remappings = ros::names::getRemappings();
