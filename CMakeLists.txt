@@ -1,11 +1,11 @@
 # insmos: LiDAR moving-object segmentation (InsMOS) for ROS 1, with a ROS-free C++17 core.
 #
 # Two modes (docs/BUILDING.md):
-#   * ROS (catkin found, INSMOS_CORE_ONLY=OFF): messages, insmos_nn, insmos_core, the nodelet and
-#     node (when their sources exist), tools, the gtest binaries insmos_nn_tests and
-#     insmos_core_tests; built by scripts/build.sh with colcon.
-#   * Core only (no catkin, or -DINSMOS_CORE_ONLY=ON): insmos_nn, insmos_core, tools and the two
-#     gtest binaries with plain CMake:
+#   * ROS (catkin found, INSMOS_CORE_ONLY=OFF): messages, insmos_nn, insmos_core, insmos_pcl (where
+#     PCL is found), the nodelet and node, tools, the gtest binaries; built by scripts/build.sh
+#     with colcon.
+#   * Core only (no catkin, or -DINSMOS_CORE_ONLY=ON): insmos_nn, insmos_core, insmos_pcl (where
+#     PCL is found), tools and their gtest binaries with plain CMake:
 #       cmake -S . -B build-core && cmake --build build-core && ctest --test-dir build-core
 #
 # Sources are globbed (CONFIGURE_DEPENDS), so adding a file needs no edit here:
@@ -15,12 +15,13 @@
 #   src/core/nn/tools/*.cpp -> one executable per file linking insmos_nn only (bench_kernels)
 #   src/core/*.cpp       -> library insmos_core, the method (ROS-free: insmos_nn, nlohmann_json)
 #   src/tools/*.cpp      -> one ROS-free executable per file, named after the file
+#   src/pcl/*.cpp        -> library insmos_pcl, the PCL adapter (include/insmos/pcl/), where
+#                           find_package(PCL COMPONENTS common) succeeds; test/pcl/*.cpp -> its gtests
 #   test/nn/*.cpp        -> gtest binary insmos_nn_tests (links insmos_nn only)
 #   test/core/*.cpp      -> one gtest binary insmos_core_tests (main() is in test/core/test_main.cpp,
 #                           which insmos_nn_tests shares)
 #   src/ros/*.cpp        -> shared library insmos_nodelet (the nodelet plugin)     [ROS mode only]
 #   src/ros/node/*.cpp   -> executable insmos_node                                 [ROS mode only]
-#   src/ros/tools/*.cpp  -> one ROS executable per file, named after the file      [ROS mode only]
 #   msg/*.msg            -> insmos/<Name> messages                                 [ROS mode only]
 #   cfg/*.cfg            -> dynamic_reconfigure headers                            [ROS mode only]
 cmake_minimum_required(VERSION 3.16)
@@ -60,6 +61,10 @@ if(INSMOS_OPENMP)
   find_package(OpenMP REQUIRED COMPONENTS CXX)
 endif()
 
+# The optional PCL adapter (libpcl-dev); the core never needs PCL.
+find_package(PCL 1.10 QUIET COMPONENTS common)
+message(STATUS "insmos: PCL found (the adapter insmos_pcl is built): ${PCL_FOUND}")
+
 # ---------------------------------------------------------------- mode
 set(INSMOS_ROS OFF)
 if(NOT INSMOS_CORE_ONLY)
@@ -79,6 +84,7 @@ file(GLOB INSMOS_CORE_SOURCES CONFIGURE_DEPENDS ${INSMOS_SRC}/core/*.cpp)
 file(GLOB INSMOS_TOOL_SOURCES CONFIGURE_DEPENDS ${INSMOS_SRC}/tools/*.cpp)
 file(GLOB INSMOS_NN_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test/nn/*.cpp)
 file(GLOB INSMOS_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test/core/*.cpp)
+file(GLOB INSMOS_PCL_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/test/pcl/*.cpp)
 set(INSMOS_TEST_MAIN ${CMAKE_CURRENT_SOURCE_DIR}/test/core/test_main.cpp)
 
 if(INSMOS_ROS)
@@ -105,16 +111,18 @@ if(INSMOS_ROS)
 
   file(GLOB INSMOS_ROS_SOURCES CONFIGURE_DEPENDS ${INSMOS_SRC}/ros/*.cpp)
   file(GLOB INSMOS_NODE_SOURCES CONFIGURE_DEPENDS ${INSMOS_SRC}/ros/node/*.cpp)
-  file(GLOB INSMOS_ROS_TOOL_SOURCES CONFIGURE_DEPENDS ${INSMOS_SRC}/ros/tools/*.cpp)
-  set(INSMOS_EXPORTED_LIBRARIES insmos_core insmos_nn)
-  if(INSMOS_ROS_SOURCES)
-    list(APPEND INSMOS_EXPORTED_LIBRARIES insmos_nodelet)
+  set(INSMOS_EXPORTED_LIBRARIES insmos_nodelet insmos_core insmos_nn)
+  set(INSMOS_EXPORTED_DEPENDS "")
+  if(PCL_FOUND)
+    list(APPEND INSMOS_EXPORTED_LIBRARIES insmos_pcl)
+    list(APPEND INSMOS_EXPORTED_DEPENDS PCL)
   endif()
 
   catkin_package(
     INCLUDE_DIRS include
     LIBRARIES ${INSMOS_EXPORTED_LIBRARIES}
     CATKIN_DEPENDS message_runtime std_msgs geometry_msgs sensor_msgs
+    DEPENDS ${INSMOS_EXPORTED_DEPENDS}
   )
 endif()
 
@@ -139,6 +147,17 @@ target_include_directories(insmos_core PUBLIC
   $<INSTALL_INTERFACE:include>)
 target_link_libraries(insmos_core PUBLIC insmos_nn Eigen3::Eigen nlohmann_json::nlohmann_json Threads::Threads)
 target_compile_options(insmos_core PRIVATE ${INSMOS_WARNINGS})
+
+# ---------------------------------------------------------------- the PCL adapter
+set(INSMOS_PCL_TARGETS "")
+if(PCL_FOUND)
+  add_library(insmos_pcl STATIC ${INSMOS_SRC}/pcl/pcl_segmenter.cpp)
+  target_include_directories(insmos_pcl SYSTEM PUBLIC ${PCL_INCLUDE_DIRS})
+  target_link_libraries(insmos_pcl PUBLIC insmos_core ${PCL_LIBRARIES})
+  target_compile_definitions(insmos_pcl PUBLIC ${PCL_DEFINITIONS})
+  target_compile_options(insmos_pcl PRIVATE ${INSMOS_WARNINGS})
+  set(INSMOS_PCL_TARGETS insmos_pcl)
+endif()
 
 set(INSMOS_TOOL_TARGETS "")
 # source, then the library it links: one executable named after the file.
@@ -183,29 +202,12 @@ if(INSMOS_ROS)
       ${jsk_recognition_msgs_EXPORTED_TARGETS})
   endfunction()
 
-  set(INSMOS_ROS_TARGETS "")
-  if(INSMOS_ROS_SOURCES)
-    add_library(insmos_nodelet SHARED ${INSMOS_ROS_SOURCES})
-    insmos_ros_target(insmos_nodelet PUBLIC)
-    list(APPEND INSMOS_ROS_TARGETS insmos_nodelet)
-  endif()
-  if(INSMOS_NODE_SOURCES)
-    add_executable(insmos_node ${INSMOS_NODE_SOURCES})
-    insmos_ros_target(insmos_node PRIVATE)
-    if(TARGET insmos_nodelet)
-      target_link_libraries(insmos_node PRIVATE insmos_nodelet)
-    endif()
-    list(APPEND INSMOS_ROS_TARGETS insmos_node)
-  endif()
-  foreach(source ${INSMOS_ROS_TOOL_SOURCES})
-    get_filename_component(name ${source} NAME_WE)
-    add_executable(${name} ${source})
-    insmos_ros_target(${name} PRIVATE)
-    if(TARGET insmos_nodelet)
-      target_link_libraries(${name} PRIVATE insmos_nodelet)
-    endif()
-    list(APPEND INSMOS_ROS_TARGETS ${name})
-  endforeach()
+  add_library(insmos_nodelet SHARED ${INSMOS_ROS_SOURCES})
+  insmos_ros_target(insmos_nodelet PUBLIC)
+  add_executable(insmos_node ${INSMOS_NODE_SOURCES})
+  insmos_ros_target(insmos_node PRIVATE)
+  target_link_libraries(insmos_node PRIVATE insmos_nodelet)
+  set(INSMOS_ROS_TARGETS insmos_nodelet insmos_node)
   message(STATUS "insmos: ROS targets: ${INSMOS_ROS_TARGETS}")
 endif()
 
@@ -213,25 +215,41 @@ endif()
 set(INSMOS_SHARED_DATA_DIR ${CMAKE_CURRENT_SOURCE_DIR}/../shared/data)
 get_filename_component(INSMOS_SHARED_DATA_DIR ${INSMOS_SHARED_DATA_DIR} ABSOLUTE)
 
-# target, then the library it tests (insmos_core or insmos_nn).
+# target, then the library it tests (insmos_core, insmos_nn, insmos_pcl).
 function(insmos_configure_tests target library)
   target_link_libraries(${target} ${library} Threads::Threads)
   target_compile_options(${target} PRIVATE ${INSMOS_WARNINGS})
   # Real data (../shared/data) is used when present; the env var INSMOS_SHARED_DATA overrides.
-  target_compile_definitions(${target} PRIVATE INSMOS_SHARED_DATA_DIR="${INSMOS_SHARED_DATA_DIR}")
+  target_compile_definitions(${target} PRIVATE INSMOS_SHARED_DATA_DIR="${INSMOS_SHARED_DATA_DIR}"
+    INSMOS_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
+endfunction()
+
+# target, library, sources...: one gtest binary, catkin's in ROS mode, else plain CMake with one
+# ctest entry per test (gtest_discover_tests).
+function(insmos_add_gtest target library)
+  if(INSMOS_ROS)
+    catkin_add_gtest(${target} ${ARGN})
+    if(TARGET ${target})
+      insmos_configure_tests(${target} ${library})
+    endif()
+  else()
+    add_executable(${target} ${ARGN})
+    target_link_libraries(${target} GTest::gtest)
+    insmos_configure_tests(${target} ${library})
+    gtest_discover_tests(${target}
+      DISCOVERY_MODE PRE_TEST
+      PROPERTIES SKIP_REGULAR_EXPRESSION "\\[  SKIPPED \\]")
+  endif()
 endfunction()
 
 # The core must never include a ROS header. Debian installs ROS headers in /usr/include, so the
-# compiler would not notice: a test scans include/insmos (except include/insmos/ros/) and src/core.
+# compiler would not notice: a test scans include/insmos and src/core.
 set(INSMOS_ROS_FREE_CHECK ${CMAKE_CURRENT_BINARY_DIR}/insmos_check_ros_free.cmake)
 file(WRITE ${INSMOS_ROS_FREE_CHECK} [=[
 file(GLOB_RECURSE files ${ROOT}/include/insmos/* ${ROOT}/src/core/*)
 set(pattern "^[ \t]*#[ \t]*include[ \t]*[<\"](ros|nodelet|pluginlib|tf|tf2|tf2_ros|tf2_eigen|tf2_sensor_msgs|tf2_geometry_msgs|sensor_msgs|geometry_msgs|std_msgs|visualization_msgs|diagnostic_msgs|diagnostic_updater|dynamic_reconfigure|message_filters|pcl_conversions|pcl_ros|rosbag|jsk_recognition_msgs|insmos/BoundingBox|insmos/BoundingBoxArray)[/.]")
 set(bad "")
 foreach(f ${files})
-  if(f MATCHES "/include/insmos/ros/")
-    continue()
-  endif()
   file(STRINGS ${f} hits REGEX "${pattern}")
   foreach(h ${hits})
     string(APPEND bad "\n  ${f}: ${h}")
@@ -247,16 +265,11 @@ message(STATUS "insmos core is ROS-free (${ROOT})")
 set(INSMOS_HEADER_LAYERS_CHECK ${CMAKE_CURRENT_SOURCE_DIR}/cmake/check_header_layers.cmake)
 
 if(INSMOS_ROS)
-  if(CATKIN_ENABLE_TESTING AND INSMOS_TEST_SOURCES)
-    catkin_add_gtest(insmos_core_tests ${INSMOS_TEST_SOURCES})
-    if(TARGET insmos_core_tests)
-      insmos_configure_tests(insmos_core_tests insmos_core)
-    endif()
-  endif()
-  if(CATKIN_ENABLE_TESTING AND INSMOS_NN_TEST_SOURCES)
-    catkin_add_gtest(insmos_nn_tests ${INSMOS_NN_TEST_SOURCES} ${INSMOS_TEST_MAIN})
-    if(TARGET insmos_nn_tests)
-      insmos_configure_tests(insmos_nn_tests insmos_nn)
+  if(CATKIN_ENABLE_TESTING)
+    insmos_add_gtest(insmos_core_tests insmos_core ${INSMOS_TEST_SOURCES})
+    insmos_add_gtest(insmos_nn_tests insmos_nn ${INSMOS_NN_TEST_SOURCES} ${INSMOS_TEST_MAIN})
+    if(PCL_FOUND)
+      insmos_add_gtest(insmos_pcl_tests insmos_pcl ${INSMOS_PCL_TEST_SOURCES} ${INSMOS_TEST_MAIN})
     endif()
   endif()
   # ROS-layer gtests (conversions, parameters): ROS message types, no master. They compile the
@@ -285,25 +298,14 @@ elseif(INSMOS_BUILD_TESTS)
   enable_testing()
   find_package(GTest REQUIRED)
   include(GoogleTest)
-  if(INSMOS_TEST_SOURCES)
-    add_executable(insmos_core_tests ${INSMOS_TEST_SOURCES})
-    target_link_libraries(insmos_core_tests GTest::gtest)
-    insmos_configure_tests(insmos_core_tests insmos_core)
-    gtest_discover_tests(insmos_core_tests
-      DISCOVERY_MODE PRE_TEST
-      PROPERTIES SKIP_REGULAR_EXPRESSION "\\[  SKIPPED \\]")
-  endif()
-  if(INSMOS_NN_TEST_SOURCES)
-    add_executable(insmos_nn_tests ${INSMOS_NN_TEST_SOURCES} ${INSMOS_TEST_MAIN})
-    target_link_libraries(insmos_nn_tests GTest::gtest)
-    insmos_configure_tests(insmos_nn_tests insmos_nn)
-    gtest_discover_tests(insmos_nn_tests
-      DISCOVERY_MODE PRE_TEST
-      PROPERTIES SKIP_REGULAR_EXPRESSION "\\[  SKIPPED \\]")
+  insmos_add_gtest(insmos_core_tests insmos_core ${INSMOS_TEST_SOURCES})
+  insmos_add_gtest(insmos_nn_tests insmos_nn ${INSMOS_NN_TEST_SOURCES} ${INSMOS_TEST_MAIN})
+  if(PCL_FOUND)
+    insmos_add_gtest(insmos_pcl_tests insmos_pcl ${INSMOS_PCL_TEST_SOURCES} ${INSMOS_TEST_MAIN})
   endif()
   # Same target name as catkin's, so `cmake --build <dir> --target tests` works in both modes.
   set(INSMOS_TEST_TARGETS "")
-  foreach(target insmos_core_tests insmos_nn_tests)
+  foreach(target insmos_core_tests insmos_nn_tests insmos_pcl_tests)
     if(TARGET ${target})
       list(APPEND INSMOS_TEST_TARGETS ${target})
     endif()
@@ -319,7 +321,7 @@ endif()
 
 # ---------------------------------------------------------------- install
 if(INSMOS_ROS)
-  install(TARGETS insmos_nn insmos_core ${INSMOS_ROS_TARGETS} ${INSMOS_TOOL_TARGETS}
+  install(TARGETS insmos_nn insmos_core ${INSMOS_PCL_TARGETS} ${INSMOS_ROS_TARGETS} ${INSMOS_TOOL_TARGETS}
     ARCHIVE DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
     LIBRARY DESTINATION ${CATKIN_PACKAGE_LIB_DESTINATION}
     RUNTIME DESTINATION ${CATKIN_PACKAGE_BIN_DESTINATION})
@@ -333,7 +335,7 @@ if(INSMOS_ROS)
   endforeach()
 else()
   include(GNUInstallDirs)
-  install(TARGETS insmos_nn insmos_core ${INSMOS_TOOL_TARGETS}
+  install(TARGETS insmos_nn insmos_core ${INSMOS_PCL_TARGETS} ${INSMOS_TOOL_TARGETS}
     ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
     LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR}
     RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
