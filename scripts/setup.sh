@@ -2,7 +2,9 @@
 # One-time (idempotent) setup of a Debian 12 machine for insmos: apt packages for ROS 1 and the
 # C++ core, and a Python venv with torch on the *system* Python (so rospy and torch import in one
 # interpreter). The venv lives outside the clone and is reused while training/requirements.txt is
-# unchanged. Prints the venv path as its last line ("INSMOS_VENV=...").
+# unchanged. Prints one line a step (apt, venv, pip, package, check) with its elapsed time; the
+# steps' own output goes to a log ($INSMOS_SETUP_LOG, default log/setup.log of the clone), whose
+# tail is printed when a step fails. Prints the venv path as its last line ("INSMOS_VENV=...").
 #
 #   scripts/setup.sh            apt + venv + training package
 #   scripts/setup.sh --no-apt   skip apt (e.g. not root; packages must already be there)
@@ -39,10 +41,33 @@ apt_packages=(
   python3-colcon-test-result cmake g++ make
   # the C++ core
   libeigen3-dev nlohmann-json3-dev libgtest-dev
+  # the optional PCL adapter (include/insmos/pcl/, target insmos_pcl; ~1 GB with its dependencies)
+  libpcl-dev
   # the Python venv
   python3-venv python3-pip
 )
 [ "$with_rviz" = 1 ] && apt_packages+=(rviz)
+
+# One line a step with its elapsed time; the steps' own output goes to the log.
+log=${INSMOS_SETUP_LOG:-$repo/log/setup.log}
+mkdir -p "$(dirname "$log")"
+: > "$log"
+echo "setup: full log in $log"
+# step NAME COMMAND...: runs COMMAND with its output in the log; on failure, prints the log's tail.
+step() {
+  local name=$1 start=$SECONDS
+  shift
+  printf 'setup: %-8s ... ' "$name"
+  echo "=== $name: $*" >> "$log"
+  if "$@" >> "$log" 2>&1; then
+    echo "done ($((SECONDS - start)) s)"
+  else
+    local rc=$?
+    echo "FAILED ($((SECONDS - start)) s); the end of $log:"
+    tail -n 30 "$log" >&2
+    exit "$rc"
+  fi
+}
 
 if [ "$with_apt" = 1 ]; then
   missing=()
@@ -50,16 +75,19 @@ if [ "$with_apt" = 1 ]; then
     dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
   done
   if [ ${#missing[@]} -gt 0 ]; then
-    echo "setup: installing ${#missing[@]} apt packages: ${missing[*]}"
     if [ "$(id -u)" != 0 ]; then
-      echo "setup: apt packages are missing and this is not root; rerun as root or with --no-apt" >&2
+      echo "setup: apt packages are missing and this is not root; rerun as root or with --no-apt: ${missing[*]}" >&2
       exit 1
     fi
     export DEBIAN_FRONTEND=noninteractive
-    apt-get update -q
-    apt-get install -y -q --no-install-recommends "${missing[@]}"
+    apt_install() {
+      apt-get update -q
+      apt-get install -y -q --no-install-recommends "$@"
+    }
+    echo "setup: installing ${#missing[@]} apt packages (libpcl-dev alone is ~1 GB): ${missing[*]}"
+    step apt apt_install "${missing[@]}"
   else
-    echo "setup: apt packages present"
+    echo "setup: apt      ... present"
   fi
 fi
 
@@ -67,20 +95,23 @@ fi
 key=$( (cat "$repo/training/requirements.txt"; /usr/bin/python3 --version) | sha256sum | cut -c1-12)
 venv="$cache/venv-$key"
 if [ ! -f "$venv/.complete" ]; then
-  echo "setup: creating venv $venv (torch is ~5 GB on a fresh machine)"
-  rm -rf "$venv"
-  mkdir -p "$cache"
-  /usr/bin/python3 -m venv --system-site-packages "$venv"
-  "$venv/bin/pip" install -q --upgrade "pip>=23" "setuptools>=68" wheel
-  "$venv/bin/pip" install -q -r "$repo/training/requirements.txt"
+  make_venv() {
+    rm -rf "$venv"
+    mkdir -p "$cache"
+    /usr/bin/python3 -m venv --system-site-packages "$venv"
+    "$venv/bin/pip" install -q --upgrade "pip>=23" "setuptools>=68" wheel
+  }
+  step venv make_venv
+  echo "setup: pip installs training/requirements.txt into $venv (torch is ~5 GB on a fresh machine)"
+  step pip "$venv/bin/pip" install -q -r "$repo/training/requirements.txt"
   touch "$venv/.complete"
 else
-  echo "setup: reusing venv $venv"
+  echo "setup: venv     ... reusing $venv"
 fi
 # The training package points at this clone (editable), so it is (re)installed every time; fast.
 # The venv is shared by every clone on the machine, so that link follows the last clone set up;
 # train.py, pytest (pytest.ini: pythonpath) and scripts/*.py therefore put their own clone's
-# training/ first on sys.path and never depend on it.
-"$venv/bin/pip" install -q --no-deps --no-build-isolation -e "$repo/training"
-"$venv/bin/python" -c "import torch, rospy, insmos_train; print('setup: torch', torch.__version__, '+ rospy OK')"
+# training/ first on sys.path and never depend on it. setuptools' warnings go to the log.
+step package "$venv/bin/pip" install -q --no-deps --no-build-isolation -e "$repo/training"
+step check "$venv/bin/python" -c "import torch, rospy, insmos_train; print('setup: torch', torch.__version__, '+ rospy OK')"
 echo "INSMOS_VENV=$venv"

@@ -34,7 +34,15 @@ fi
 export INSMOS_VENV=${venv_line#INSMOS_VENV=}
 
 stage "build"
-scripts/build.sh
+# The compiler's output goes to a log; its tail is printed when the build fails.
+mkdir -p log
+if scripts/build.sh > log/test_build.log 2>&1; then
+  echo "build: done, full log in log/test_build.log"
+else
+  tail -n 60 log/test_build.log
+  echo "build: FAILED, full log in log/test_build.log" >&2
+  exit 1
+fi
 
 stage "gtest"
 # setup.sh of the install space breaks under `set -u`; it is sourced here without it.
