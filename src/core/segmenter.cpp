@@ -48,7 +48,9 @@ struct Segmenter::Impl {
         pool(c.num_threads),
         network(model, &pool),
         window(window_config(c, model.info().window)),
-        refiner(apply_overrides(c.refinement, model.info().refinement)) {}
+        refiner(apply_overrides(c.refinement, model.info().refinement)) {
+    network.set_pruning(c.prune);
+  }
 };
 
 Segmenter::Segmenter(const SegmenterConfig& config) : impl_(std::make_unique<Impl>(config)) {}
