@@ -107,6 +107,9 @@ if(INSMOS_ROS)
   file(GLOB INSMOS_CFG_FILES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/cfg/*.cfg)
   if(INSMOS_CFG_FILES)
     generate_dynamic_reconfigure_options(${INSMOS_CFG_FILES})
+    # cfg/InsMOS.cfg reads the core's table of refinement parameters: regenerate when it changes.
+    add_custom_command(OUTPUT ${CATKIN_DEVEL_PREFIX}/${CATKIN_PACKAGE_INCLUDE_DESTINATION}/InsMOSConfig.h
+      DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/include/insmos/refinement_parameters.def APPEND)
   endif()
 
   file(GLOB INSMOS_ROS_SOURCES CONFIGURE_DEPENDS ${INSMOS_SRC}/ros/*.cpp)
