@@ -11,44 +11,13 @@
 #include <visualization_msgs/MarkerArray.h>
 
 #include "box_outputs.hpp"
+#include "refinement_params.hpp"
 
-namespace insmos {
+namespace insmos::ros1 {
 namespace {
 
 double ms_between(std::chrono::steady_clock::time_point a, std::chrono::steady_clock::time_point b) {
   return std::chrono::duration<double, std::milli>(b - a).count();
-}
-
-InsMOSConfig to_reconfigure(const RefinementConfig& r) {
-  InsMOSConfig c;
-  c.alpha0 = r.alpha0;
-  c.alpha1 = r.alpha1;
-  c.beta0 = r.beta0;
-  c.beta1 = r.beta1;
-  c.theta0 = r.theta0;
-  c.theta1 = r.theta1;
-  c.z_lift = r.z_lift;
-  c.match_xy = r.match_xy;
-  c.match_z = r.match_z;
-  c.match_size = r.match_size;
-  c.alpha_static = r.alpha_static;
-  return c;
-}
-
-RefinementConfig from_reconfigure(const InsMOSConfig& c) {
-  RefinementConfig r;
-  r.alpha0 = c.alpha0;
-  r.alpha1 = c.alpha1;
-  r.beta0 = c.beta0;
-  r.beta1 = c.beta1;
-  r.theta0 = c.theta0;
-  r.theta1 = c.theta1;
-  r.z_lift = c.z_lift;
-  r.match_xy = c.match_xy;
-  r.match_z = c.match_z;
-  r.match_size = c.match_size;
-  r.alpha_static = c.alpha_static;
-  return r;
 }
 
 std::string default_model_path() {
@@ -70,7 +39,7 @@ void InsMOSNodelet::contained(const char* where, const sensor_msgs::PointCloud2*
     what = "an exception of unknown type";
   }
   if (scan) {
-    drop(ros1::DropReason::InternalError, *scan, std::string(where) + ": " + what);
+    drop(ros1::DropReason::kInternalError, *scan, std::string(where) + ": " + what);
   } else {
     NODELET_ERROR_THROTTLE(1.0, "%s: unexpected exception (please report): %s", where, what.c_str());
   }
@@ -149,14 +118,8 @@ void InsMOSNodelet::shut_down() {
 void InsMOSNodelet::load_model() {
   const std::string& path = settings_.segmenter.model_path;
   try {
-    segmenter_ = std::make_unique<Segmenter>(settings_.segmenter);
-    const RefinementConfig refinement = settings_.refinement.applied_to(segmenter_->refinement());
-    ros1::validate(refinement);
-    segmenter_->set_refinement(refinement);
-    refinement_in_use_ = refinement;
-  } catch (const ros1::ParameterError& e) {
-    throw std::runtime_error(std::string("bad parameter ") + e.what() + " (with the model's defaults from " + path +
-                             ")");
+    segmenter_ = std::make_unique<Segmenter>(settings_.segmenter);  // the ~thresholds over the model's
+    refinement_in_use_ = segmenter_->refinement();
   } catch (const std::exception& e) {
     throw std::runtime_error("cannot load the model ~model = '" + path + "': " + e.what());
   }
@@ -172,7 +135,7 @@ void InsMOSNodelet::start_reconfigure() {
   // in effect, which may be the model's, before the first callback.
   reconfigure_ = std::make_unique<dynamic_reconfigure::Server<InsMOSConfig>>(reconfigure_mutex_,
                                                                              getPrivateNodeHandle());
-  InsMOSConfig current = to_reconfigure(segmenter_->refinement());
+  InsMOSConfig current = ros1::to_reconfigure(segmenter_->refinement());
   reconfigure_->updateConfig(current);
   reconfigure_->setCallback(
       [this](InsMOSConfig& config, std::uint32_t level) { on_reconfigure(config, level); });
@@ -232,12 +195,7 @@ void InsMOSNodelet::report(diagnostic_updater::DiagnosticStatusWrapper& status) 
   status.add("decision", describe(segmenter_->model_info().decision));
   status.add("refine", settings_.segmenter.refine);
   std::lock_guard<std::mutex> lock(refinement_mutex_);
-  const RefinementConfig& r = refinement_in_use_;
-  status.addf("refinement alpha0 alpha1 beta0 beta1 theta0 theta1", "%g %g %g %d %d %d", r.alpha0, r.alpha1,
-              r.beta0, r.beta1, r.theta0, r.theta1);
-  status.addf("refinement z_lift match_xy match_z match_size", "%g %g %g %g", r.z_lift, r.match_xy,
-              r.match_z, r.match_size);
-  status.addf("refinement alpha_static", "%g", r.alpha_static);
+  for (const auto& [key, value] : ros1::refinement_diagnostics(refinement_in_use_)) status.add(key, value);
 }
 
 // ---------------------------------------------------------------- callback queue
@@ -249,7 +207,7 @@ void InsMOSNodelet::on_cloud(const CloudConstPtr& cloud) {
 void InsMOSNodelet::accept_cloud(const CloudConstPtr& input) {
   // tf at time 0 means "the latest transform": the scan would be aligned with a wrong pose.
   if (input->header.stamp.isZero()) {
-    drop(ros1::DropReason::InvalidStamp, *input, "header.stamp is 0 (tf would give the latest pose, not the scan's)");
+    drop(ros1::DropReason::kInvalidStamp, *input, "header.stamp is 0 (tf would give the latest pose, not the scan's)");
     return;
   }
   CloudConstPtr cloud = input;
@@ -285,7 +243,7 @@ void InsMOSNodelet::queue_job(const CloudConstPtr& cloud) {
     job.pose = tf2::transformToEigen(
         tf_buffer_->lookupTransform(settings_.node.odom_frame, cloud->header.frame_id, cloud->header.stamp));
   } catch (const tf2::TransformException& e) {
-    drop(ros1::DropReason::TfLookupFailed, *cloud, e.what());
+    drop(ros1::DropReason::kTfLookupFailed, *cloud, e.what());
     return;
   }
   std::optional<Job> overrun;
@@ -299,7 +257,7 @@ void InsMOSNodelet::queue_job(const CloudConstPtr& cloud) {
   }
   jobs_changed_.notify_one();
   if (overrun) {
-    drop(ros1::DropReason::Overloaded, *overrun->cloud,
+    drop(ros1::DropReason::kOverloaded, *overrun->cloud,
          "the core is slower than the input; " + std::to_string(settings_.node.queue_size) +
              " newer scans were waiting (~queue_size)");
   }
@@ -315,13 +273,13 @@ void InsMOSNodelet::count_tf_failure(const CloudConstPtr& cloud,
   if (!waiting_for_tf_.erase(cloud.get())) return;  // timed out before: counted already
   switch (reason) {
     case tf2_ros::filter_failure_reasons::EmptyFrameID:
-      drop(ros1::DropReason::MalformedCloud, *cloud, "empty header.frame_id");
+      drop(ros1::DropReason::kMalformedCloud, *cloud, "empty header.frame_id");
       break;
     case tf2_ros::filter_failure_reasons::OutTheBack:
-      drop(ros1::DropReason::TfTooOld, *cloud, "stamp is older than the tf buffer holds");
+      drop(ros1::DropReason::kTfTooOld, *cloud, "stamp is older than the tf buffer holds");
       break;
     default:
-      drop(ros1::DropReason::TfUnavailable, *cloud,
+      drop(ros1::DropReason::kTfUnavailable, *cloud,
            "tf2_ros::MessageFilter gave up (too many scans were waiting for tf, or the transform "
            "failed)");
   }
@@ -341,7 +299,7 @@ void InsMOSNodelet::drop_tf_timeouts() {
     }
     std::string why;
     tf_buffer_->canTransform(settings_.node.odom_frame, it->second.frame, it->second.stamp, &why);
-    stats_.dropped(ros1::DropReason::TfTimeout);
+    stats_.dropped(ros1::DropReason::kTfTimeout);
     NODELET_WARN_THROTTLE(1.0, "dropped a scan (frame '%s', stamp %.3f): no tf %s -> %s within "
                           "~tf_timeout = %.2f s: %s", it->second.frame.c_str(), it->second.stamp.toSec(),
                           settings_.node.odom_frame.c_str(), it->second.frame.c_str(),
@@ -355,10 +313,10 @@ void InsMOSNodelet::on_reconfigure(InsMOSConfig& config, std::uint32_t level) {
 }
 
 void InsMOSNodelet::reconfigure(const InsMOSConfig& config, std::uint32_t /*level*/) {
-  const RefinementConfig refinement = from_reconfigure(config);
+  RefinementConfig refinement;
   try {
-    ros1::validate(refinement);  // the .cfg ranges already clamp; this keeps one rule
-  } catch (const ros1::ParameterError& e) {
+    refinement = ros1::from_reconfigure(config);  // the .cfg ranges already clamp; this keeps one rule
+  } catch (const std::invalid_argument& e) {
     NODELET_ERROR("dynamic_reconfigure: %s; keeping the current thresholds", e.what());
     return;
   }
@@ -406,7 +364,7 @@ void InsMOSNodelet::process(const Job& job) {
   try {
     converted = ros1::to_points(cloud, {settings_.node.intensity_field, settings_.node.intensity_scale});
   } catch (const ros1::MalformedCloud& e) {
-    drop(ros1::DropReason::MalformedCloud, cloud, e.what());
+    drop(ros1::DropReason::kMalformedCloud, cloud, e.what());
     return;
   }
   if (!converted.has_intensity && !settings_.node.intensity_field.empty() && converted.points.rows() > 0) {
@@ -435,7 +393,7 @@ void InsMOSNodelet::process(const Job& job) {
                                std::to_string(n) + " points");
       }
     } catch (const std::exception& e) {
-      drop(ros1::DropReason::CoreException, cloud, e.what());
+      drop(ros1::DropReason::kCoreException, cloud, e.what());
       return;
     }
   }
@@ -478,9 +436,9 @@ void InsMOSNodelet::publish(const Job& job, const ros1::ConvertedCloud& converte
     labeled_points_pub_.publish(ros1::labeled_cloud(header, cloud.width, cloud.height, converted.points, result));
   }
   const std::pair<ros::Publisher*, ros1::BoxSelection> box_topics[] = {
-      {&boxes_pub_, ros1::BoxSelection::All},
-      {&moving_boxes_pub_, ros1::BoxSelection::Moving},
-      {&static_boxes_pub_, ros1::BoxSelection::Static}};
+      {&boxes_pub_, ros1::BoxSelection::kAll},
+      {&moving_boxes_pub_, ros1::BoxSelection::kMoving},
+      {&static_boxes_pub_, ros1::BoxSelection::kStatic}};
   for (const auto& [pub, selection] : box_topics) {
     if (pub->getNumSubscribers()) pub->publish(ros1::boxes_message(header, result.boxes, selection));
   }
@@ -489,6 +447,6 @@ void InsMOSNodelet::publish(const Job& job, const ros1::ConvertedCloud& converte
   }
 }
 
-}  // namespace insmos
+}  // namespace insmos::ros1
 
-PLUGINLIB_EXPORT_CLASS(insmos::InsMOSNodelet, nodelet::Nodelet)
+PLUGINLIB_EXPORT_CLASS(insmos::ros1::InsMOSNodelet, nodelet::Nodelet)

@@ -36,20 +36,8 @@ struct NodeOptions {
 constexpr double kMinDiagnosticPeriod = 0.05;
 constexpr double kMaxDiagnosticPeriod = 3600.0;
 
-/// Refinement thresholds given as parameters; the rest come from the model's defaults, which
-/// are known only once the model is loaded.
-struct RefinementOverrides {
-  std::optional<double> alpha0, alpha1, beta0;
-  std::optional<int> beta1, theta0, theta1;
-  std::optional<double> z_lift, match_xy, match_z, match_size, alpha_static;
-
-  RefinementConfig applied_to(RefinementConfig model_defaults) const;
-  bool empty() const;
-};
-
 struct Settings {
-  SegmenterConfig segmenter;  // refinement left unset: see `refinement`
-  RefinementOverrides refinement;
+  SegmenterConfig segmenter;  // refinement: the thresholds given as parameters, by name
   NodeOptions node;
   std::vector<std::string> unknown;  // private parameters nobody reads (typos?), for a warning
 };
@@ -58,8 +46,7 @@ struct Settings {
 /// `default_model` is used when `model` is not given. Throws ParameterError.
 Settings read_settings(const XmlRpc::XmlRpcValue& params, const std::string& default_model);
 
-/// Throws ParameterError naming the threshold when a value is out of its range (after the
-/// overrides are applied to the model's defaults, which may themselves be odd).
+/// validate_refinement (the core's table) with its error as a ParameterError ("~alpha0: ...").
 void validate(const RefinementConfig& refinement);
 
 /// "velodyne" for "/velodyne": tf2 rejects frame ids with a leading slash (old bags and some

@@ -6,6 +6,7 @@
 //
 // Input: a list of entries, each u8 name id (the node's parameters, a foreign one, a typo),
 // u8 type, then the value (f64, i32, a u8-length string, or a nested list/struct of numbers).
+#include <stdexcept>
 #include <algorithm>
 #include <cmath>
 #include <cstddef>
@@ -101,8 +102,10 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   Settings s;
   try {
     s = read_settings(params, "/default/model.json");
-    validate(s.refinement.applied_to(insmos::RefinementConfig{}));
+    validate(insmos::apply_overrides(s.segmenter.refinement, insmos::RefinementConfig{}));
   } catch (const ParameterError&) {
+    return 0;
+  } catch (const std::invalid_argument&) {  // the core's table: a threshold out of its range
     return 0;
   }
   // What the nodelet builds from accepted settings must not throw either.
