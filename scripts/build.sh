@@ -27,11 +27,12 @@ unset PYENV_VERSION
 repo=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$repo"
 
+. "$repo/scripts/ccache.sh"
 mode=colcon
 sanitize=0
 build_type=${INSMOS_BUILD_TYPE:-Release}
 jobs=${INSMOS_JOBS:-$(nproc)}
-cmake_args=()
+cmake_args=("${compiler_launcher[@]}")
 for arg in "$@"; do
   case "$arg" in
     --core-only) mode=core ;;

@@ -32,7 +32,9 @@ command -v clang++ > /dev/null || { echo "fuzz.sh: clang++ is missing (scripts/s
 build=$repo/build-fuzz
 mkdir -p "$build"
 touch "$build/COLCON_IGNORE"
-cmake -S test/fuzz -B "$build" -DCMAKE_CXX_COMPILER=clang++ -DCMAKE_BUILD_TYPE=None > "$build/configure.log" ||
+. "$repo/scripts/ccache.sh"
+cmake -S test/fuzz -B "$build" -DCMAKE_CXX_COMPILER=clang++ -DCMAKE_BUILD_TYPE=None "${compiler_launcher[@]}" \
+  > "$build/configure.log" ||
   { cat "$build/configure.log"; exit 1; }
 cmake --build "$build" --target "fuzz_$target" --parallel "${INSMOS_JOBS:-$(nproc)}" > "$build/build_$target.log" 2>&1 ||
   { tail -n 40 "$build/build_$target.log"; exit 1; }

@@ -38,7 +38,7 @@ apt_packages=(
   # build tools; colcon needs its plugins spelled out with --no-install-recommends
   colcon python3-colcon-ros python3-colcon-cmake python3-colcon-bash python3-colcon-package-selection
   python3-colcon-package-information python3-colcon-parallel-executor python3-colcon-output
-  python3-colcon-test-result cmake g++ make
+  python3-colcon-test-result cmake g++ make ccache
   # the C++ core
   libeigen3-dev nlohmann-json3-dev libgtest-dev
   # scripts/fuzz.sh: clang with libFuzzer and the sanitizer runtimes (-fsanitize=fuzzer,address,undefined)
