@@ -401,6 +401,11 @@ void InsMOSNodelet::process(const Job& job) {
     NODELET_INFO("stamp %.3f does not follow the previous scan's: the window and the refinement "
                  "history restarted", cloud.header.stamp.toSec());
   }
+  if (result.intensity_divisor_decided && *result.intensity_divisor_decided != 1.0f) {
+    NODELET_WARN("the intensities run up to %g (the model reads [0, 1]): divided by %g from now on; set "
+                 "~intensity_scale to silence this", *result.intensity_divisor_decided,
+                 *result.intensity_divisor_decided);
+  }
   latency.core = result.timings;
 
   const Clock::time_point publish_start = Clock::now();
