@@ -184,8 +184,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--device", default="auto", choices=["auto", "cpu", "cuda"])
     f.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     f.add_argument("--max-steps", type=int, default=None, help="stop after this many optimizer steps")
-    f.add_argument("--init", default=None, metavar="CKPT",
-                   help="start from this checkpoint's tensors where names and shapes match (fine-tuning)")
+    f.add_argument("--init", default=None, metavar="MODEL",
+                   help="start from the tensors of this checkpoint (.pt) or exported model (.json) where "
+                        "names and shapes match (fine-tuning)")
     f.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     f.add_argument("--quiet", action="store_true")
     f.set_defaults(run=_fit)

@@ -20,7 +20,7 @@ import torch.distributed as dist
 from tqdm import tqdm
 
 from .dataset import WindowDataset
-from .export import _unwrap, load_checkpoint, save_checkpoint
+from .export import _unwrap, exported_tensors, load_checkpoint, load_exported, save_checkpoint
 from .losses import total_loss
 from .metrics import MovingIoU
 from .network import InsMOS, count_parameters, moving_label
@@ -121,8 +121,14 @@ def warm_start(model: torch.nn.Module, checkpoint) -> tuple[int, int]:
     This lets variants of one architecture (the ablations: fewer instance layers, no detector,
     another window) start from one trained model, so that a short, equal fine-tuning budget
     compares the variants instead of their luck in the first steps.
+
+    ``checkpoint`` is a training checkpoint (.pt) or an exported model (.json + .safetensors, e.g.
+    models/default.json): adapting the shipped model to a new sensor starts from what users have.
     """
-    source = load_checkpoint(checkpoint, map_location="cpu")["model"]
+    if Path(checkpoint).suffix == ".json":
+        source = exported_tensors(load_exported(checkpoint))
+    else:
+        source = load_checkpoint(checkpoint, map_location="cpu")["model"]
     target = model.state_dict()
     matched = {k: v for k, v in source.items() if k in target and target[k].shape == v.shape}
     target.update(matched)

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from insmos_train.dataset import WindowDataset, moving_share
-from insmos_train.export import load_checkpoint
+from insmos_train.export import export_model, exported_tensors, load_checkpoint
 from insmos_train.fit import fit, warm_start
 from insmos_train.network import InsMOS
 
@@ -42,6 +42,22 @@ def test_resume_continues_from_the_last_epoch(tmp_path, sim_vlp16, tiny_cfg):
     cfg = dict(tiny_cfg, train=dict(tiny_cfg["train"], epochs=2))
     result = fit(cfg, [sim_vlp16], [], tmp_path / "run", resume=True, progress=False, max_steps=2)
     assert [row["epoch"] for row in result["history"]] == [1]
+
+
+def test_warm_start_from_an_exported_model(tmp_path, tiny_cfg):
+    """`fit --init models/default.json`: an exported model's tensors (no num_batches_tracked) are
+    copied into a freshly initialised model of the same config."""
+    torch.manual_seed(3)
+    source = InsMOS(tiny_cfg)
+    json_path, _ = export_model(source, tmp_path / "exported.json")
+    torch.manual_seed(4)
+    target = InsMOS(tiny_cfg)
+    exported = exported_tensors(source)
+    assert not all(torch.equal(target.state_dict()[k], v) for k, v in exported.items())
+    copied, total = warm_start(target, json_path)
+    assert copied == len(exported) and total == len(target.state_dict())
+    state = target.state_dict()
+    assert all(torch.equal(state[k], v) for k, v in exported.items())
 
 
 def test_warm_start_copies_the_tensors_whose_names_and_shapes_match(tmp_path, sim_vlp16, tiny_cfg):
