@@ -50,12 +50,13 @@ class WindowDataset(torch.utils.data.Dataset):
     def __len__(self) -> int:
         return len(self.items)
 
-    def load(self, k: int, i: int):
-        """Aligned window frames, current MOS labels and boxes (no augmentation)."""
+    def load(self, k: int, i: int, n_scans: int | None = None):
+        """Aligned window frames (the newest ``n_scans``, default N), current MOS labels and boxes
+        (no augmentation)."""
         seq, skip = self.sequences[k]
         frames, mos = [], None
         current_pose = seq.pose(i)
-        for j, idx in enumerate(window_indices(i, self.n_scans, skip)):
+        for j, idx in enumerate(window_indices(i, n_scans or self.n_scans, skip)):
             points = seq.scan(idx)
             mask = valid_mask(points, self.max_range)
             if j == 0:
@@ -66,7 +67,7 @@ class WindowDataset(torch.utils.data.Dataset):
 
     def __getitem__(self, index: int) -> dict:
         k, i = self.items[index]
-        frames, mos, boxes = self.load(k, i)
+        frames, mos, boxes = self.load(k, i, self.window_length() if self.train else self.n_scans)
         points, t = stack_window(frames)
         n_current = len(frames[0][1])
         box_array = np.asarray(boxes["boxes"], np.float64).copy()
@@ -82,6 +83,15 @@ class WindowDataset(torch.utils.data.Dataset):
         sample["boxes"] = dict(boxes=box_array, labels=np.asarray(boxes["labels"]), moving=np.asarray(boxes["moving"]))
         sample["meta"] = (self.sequences[k][0].name, i)
         return sample
+
+    def window_length(self) -> int:
+        """Scans of a training window: N, or for a share ``train.partial_window_share`` of the
+        windows k drawn uniformly from 1 .. N - 1 — what the network sees in the N - 1 scans after
+        a start or a reset, while the window fills (ScanWindow holds what has arrived)."""
+        share = float(self.cfg["train"]["partial_window_share"])
+        if self.n_scans < 2 or share <= 0.0 or self.rng.random() >= share:
+            return self.n_scans
+        return int(self.rng.integers(1, self.n_scans))
 
     def worker_init(self, worker_id: int) -> None:
         self.rng = np.random.default_rng([self.cfg["train"]["seed"], worker_id, torch.initial_seed() % (1 << 31)])

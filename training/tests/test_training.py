@@ -92,3 +92,22 @@ def test_ddp_two_processes_on_cpu(tmp_path, sim_vlp16):
     assert run.returncode == 0, run.stdout + run.stderr
     assert "2 process(es)" in run.stdout
     assert (tmp_path / "ddp" / "best.pt").exists()
+
+
+def _window_lengths(dataset, count):
+    return [len(set(dataset[index % len(dataset)]["coords4d"][:, 3].tolist())) for index in range(count)]
+
+
+def test_partial_windows_train_the_scans_after_a_start(sim_vlp16, tiny_cfg):
+    """train.partial_window_share of the training windows keep only their newest k < N scans (k
+    uniform in 1 .. N - 1); evaluation windows and the default (share 0) stay full."""
+    n = tiny_cfg["window"]["n_scans"]
+    cfg = dict(tiny_cfg, train=dict(tiny_cfg["train"], augment=False, partial_window_share=1.0))
+    lengths = _window_lengths(WindowDataset([sim_vlp16], cfg, train=True), 24)
+    assert set(lengths) == set(range(1, n)), lengths
+    assert set(_window_lengths(WindowDataset([sim_vlp16], cfg, train=False), 6)) == {n}
+    full = dict(tiny_cfg, train=dict(tiny_cfg["train"], augment=False))
+    assert full["train"]["partial_window_share"] == 0.0
+    assert set(_window_lengths(WindowDataset([sim_vlp16], full, train=True), 6)) == {n}
+    half = dict(tiny_cfg, train=dict(tiny_cfg["train"], augment=False, partial_window_share=0.5))
+    assert 3 <= _window_lengths(WindowDataset([sim_vlp16], half, train=True), 24).count(n) <= 21
