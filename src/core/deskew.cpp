@@ -31,12 +31,14 @@ SweepMotion::SweepMotion(std::vector<PoseAtTime> poses) : poses_(std::move(poses
     if (!p.pose.matrix().allFinite()) throw std::invalid_argument(describe_pose(k, p.time) + ": the pose is not finite");
     const Eigen::Matrix3d r = p.pose.linear();
     const double error = (r.transpose() * r - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff();
-    if (error > 1e-6 || r.determinant() < 0) {
-      throw std::invalid_argument(describe_pose(k, p.time) + ": the rotation is not a rotation (off by " +
+    if (error > kRotationTolerance || r.determinant() < 0) {
+      throw std::invalid_argument(describe_pose(k, p.time) + ": the rotation is not a rotation (R^T R off I by " +
                                   std::to_string(error) + ")");
     }
     rotations_.emplace_back(r);
     rotations_.back().normalize();
+    // The inverse of an Isometry3d is its transpose: only right for an exact rotation.
+    poses_[k].pose.linear() = rotations_.back().toRotationMatrix();
   }
 }
 

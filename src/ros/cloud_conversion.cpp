@@ -8,7 +8,6 @@
 #include <sensor_msgs/PointField.h>
 
 namespace insmos::ros1 {
-namespace {
 
 using sensor_msgs::PointField;
 
@@ -22,12 +21,16 @@ std::size_t datatype_size(std::uint8_t datatype) {
   }
 }
 
+namespace {
+
 template <typename T>
 double load(const std::uint8_t* p) {
   T value;
   std::memcpy(&value, p, sizeof(T));  // fields need not be aligned
   return static_cast<double>(value);
 }
+
+}  // namespace
 
 double read_number(const std::uint8_t* p, std::uint8_t datatype) {
   switch (datatype) {
@@ -41,6 +44,8 @@ double read_number(const std::uint8_t* p, std::uint8_t datatype) {
     default: return load<double>(p);  // FLOAT64; others are rejected by find_field
   }
 }
+
+namespace {
 
 // double -> float without undefined behaviour: a finite value beyond float's range becomes
 // +-inf (a float64 field may hold anything, and the cast of such a value is UB).
@@ -94,6 +99,8 @@ std::size_t point_count(const sensor_msgs::PointCloud2& cloud) {
   return std::size_t(cloud.width) * cloud.height;
 }
 
+}  // namespace
+
 void check_extent(const sensor_msgs::PointCloud2& cloud) {
   if (cloud.is_bigendian) throw MalformedCloud("big-endian clouds are not supported (is_bigendian is true)");
   if (cloud.point_step == 0) throw MalformedCloud("point_step is 0");
@@ -115,8 +122,6 @@ const std::uint8_t* point_ptr(const sensor_msgs::PointCloud2& cloud, std::size_t
   const std::size_t row = index / cloud.width, col = index % cloud.width;
   return cloud.data.data() + row * cloud.row_step + col * cloud.point_step;
 }
-
-}  // namespace
 
 ConvertedCloud to_points(const sensor_msgs::PointCloud2& cloud, const IntensitySource& intensity) {
   ConvertedCloud out;

@@ -40,6 +40,17 @@ struct ConvertedCloud {
 /// range become +-inf.
 ConvertedCloud to_points(const sensor_msgs::PointCloud2& cloud, const IntensitySource& intensity);
 
+// Reading single fields, shared by to_points and read_point_times (point_times.hpp).
+/// Bytes of a PointField datatype; 0 for an unknown one.
+std::size_t datatype_size(std::uint8_t datatype);
+/// The little-endian value at `p` (any alignment) of a known datatype, as a double.
+double read_number(const std::uint8_t* p, std::uint8_t datatype);
+/// Throws MalformedCloud unless width x height points of point_step bytes fit in the data
+/// (row_step, big-endian and point_step 0 are checked too).
+void check_extent(const sensor_msgs::PointCloud2& cloud);
+/// The first byte of point `index` (row-major); check_extent first.
+const std::uint8_t* point_ptr(const sensor_msgs::PointCloud2& cloud, std::size_t index);
+
 /// The intensities the node hands to the core (after the scale). The core brings 0-1, 0-255 and
 /// 0-65535 sensors into the model's [0, 1] itself (insmos/intensity.hpp); values far beyond
 /// (1e6 ... 3e38) overflowed the network (NaN boxes) and slowed it down.

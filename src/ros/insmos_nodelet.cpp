@@ -1,6 +1,7 @@
 #include "insmos_nodelet.hpp"
 
 #include <algorithm>
+#include <cstdio>
 #include <exception>
 #include <stdexcept>
 
@@ -194,6 +195,7 @@ void InsMOSNodelet::report(diagnostic_updater::DiagnosticStatusWrapper& status) 
   status.add("model", segmenter_->model_info().path);
   status.add("decision", describe(segmenter_->model_info().decision));
   status.add("refine", settings_.segmenter.refine);
+  status.add("deskew", settings_.node.deskew);
   std::lock_guard<std::mutex> lock(refinement_mutex_);
   for (const auto& [key, value] : ros1::refinement_diagnostics(refinement_in_use_)) status.add(key, value);
 }
@@ -381,6 +383,11 @@ void InsMOSNodelet::process(const Job& job) {
   }
   const Clock::time_point converted_at = Clock::now();
   latency.convert = ms_between(start, converted_at);
+  ros1::ScanSummary summary;
+  if (settings_.node.deskew && converted.points.rows() > 0) {
+    deskew_points(job, converted.points, summary);
+    latency.deskew = ms_between(converted_at, Clock::now());
+  }
 
   // An empty cloud is answered with empty outputs; it does not enter the window.
   SegmentationResult result;
@@ -414,7 +421,6 @@ void InsMOSNodelet::process(const Job& job) {
   latency.publish = ms_between(publish_start, done);
   latency.end_to_end = ms_between(job.arrived, done);
 
-  ros1::ScanSummary summary;
   summary.points = n;
   summary.invalid_points = result.invalid_points;
   summary.clamped_intensities = clamped;
@@ -425,6 +431,104 @@ void InsMOSNodelet::process(const Job& job) {
   summary.window_scans = result.window_scans;
   summary.history_reset = result.history_reset;
   stats_.answered(latency, summary);
+}
+
+void InsMOSNodelet::deskew_points(const Job& job, PointsXYZI& points, ros1::ScanSummary& summary) {
+  const sensor_msgs::PointCloud2& cloud = *job.cloud;
+  auto skip = [&](ros1::DeskewSkip reason, const std::string& why) {
+    summary.deskew_skipped = reason;
+    NODELET_WARN_THROTTLE(10.0, "scan not de-skewed (%s; frame '%s', stamp %.3f): %s; it runs as it came (~deskew)",
+                          ros1::skip_name(reason), cloud.header.frame_id.c_str(), cloud.header.stamp.toSec(),
+                          why.c_str());
+  };
+  ros1::PointTimes times;
+  try {
+    times = ros1::read_point_times(cloud);
+  } catch (const ros1::TimeFieldError& e) {
+    skip(e.reason, e.what());
+    return;
+  } catch (const ros1::MalformedCloud& e) {
+    skip(ros1::DeskewSkip::kBadTimeField, e.what());
+    return;
+  }
+  const DeskewConfig config;
+  const std::optional<TimeSpan> span = usable_time_span(times.seconds, config);
+  if (!span) {
+    skip(ros1::DeskewSkip::kNoValidTimes, "no finite time within " + std::to_string(config.max_time_offset) +
+                                              " s of the stamp in field '" + times.field + "'" +
+                                              (times.absolute ? " (absolute times)" : ""));
+    return;
+  }
+  // The poses at the sweep's first and last point times, and the stamp's (already known).
+  std::vector<double> at = {span->first, 0.0, span->last};
+  std::sort(at.begin(), at.end());
+  at.erase(std::unique(at.begin(), at.end()), at.end());
+  const Clock::time_point deadline =
+      job.arrived + std::chrono::duration_cast<Clock::duration>(std::chrono::duration<double>(settings_.node.tf_timeout));
+  std::vector<PoseAtTime> poses;
+  for (double t : at) {
+    if (t == 0.0) {
+      poses.push_back({0.0, job.pose});
+      continue;
+    }
+    std::string why;
+    const std::optional<Eigen::Isometry3d> pose =
+        wait_for_pose(cloud.header.frame_id, cloud.header.stamp.toSec() + t, deadline, why);
+    if (!pose) {
+      char when[64];
+      std::snprintf(when, sizeof when, "stamp %+.4f s", t);
+      skip(ros1::DeskewSkip::kTfUnavailable, "no tf " + settings_.node.odom_frame + " -> " + cloud.header.frame_id +
+                                                 " at the sweep's point time (" + when + ") within ~tf_timeout: " + why);
+      return;
+    }
+    poses.push_back({t, *pose});
+  }
+  DeskewStats stats;
+  try {
+    stats = deskew(points, times.seconds, SweepMotion(std::move(poses)), config);
+  } catch (const std::invalid_argument& e) {  // a tf pose that is not a rigid motion
+    skip(ros1::DeskewSkip::kTfUnavailable, e.what());
+    return;
+  }
+  summary.deskewed = true;
+  summary.points_without_time = stats.without_time;
+  NODELET_INFO_ONCE("de-skewing with the per-point field '%s' (%s convention, %s times): a sweep of %.1f ms",
+                    times.field.c_str(), times.sensor, times.absolute ? "absolute" : "relative",
+                    (span->last - span->first) * 1e3);
+  if (stats.without_time > 0) {
+    NODELET_WARN_THROTTLE(10.0, "%zu of %ld points have no usable time in field '%s' (not finite, or beyond %g s of "
+                          "the stamp): left as they are", stats.without_time, static_cast<long>(points.rows()),
+                          times.field.c_str(), config.max_time_offset);
+  }
+}
+
+std::optional<Eigen::Isometry3d> InsMOSNodelet::wait_for_pose(const std::string& frame, double time,
+                                                              Clock::time_point deadline, std::string& why) {
+  ros::Time stamp;
+  try {
+    stamp = ros::Time(time);  // throws for times before 0 or beyond ros::Time's range
+  } catch (const std::exception& e) {
+    why = e.what();
+    return std::nullopt;
+  }
+  // Polled on the wall clock: tf2's own timeout runs on ros::Time, which stands still while a
+  // bag is paused under use_sim_time.
+  for (;;) {
+    if (tf_buffer_->canTransform(settings_.node.odom_frame, frame, stamp, &why)) {
+      try {
+        return tf2::transformToEigen(tf_buffer_->lookupTransform(settings_.node.odom_frame, frame, stamp));
+      } catch (const tf2::TransformException& e) {
+        why = e.what();
+        return std::nullopt;
+      }
+    }
+    if (Clock::now() >= deadline) return std::nullopt;
+    {
+      std::lock_guard<std::mutex> lock(jobs_mutex_);
+      if (stopping_) return std::nullopt;
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  }
 }
 
 void InsMOSNodelet::publish(const Job& job, const ros1::ConvertedCloud& converted, const SegmentationResult& result) {

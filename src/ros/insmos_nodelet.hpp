@@ -32,8 +32,10 @@
 #include <insmos/InsMOSConfig.h>
 
 #include "cloud_conversion.hpp"
+#include "insmos/deskew.hpp"
 #include "insmos/segmenter.hpp"
 #include "params.hpp"
+#include "point_times.hpp"
 #include "scan_stats.hpp"
 
 namespace insmos::ros1 {
@@ -87,6 +89,14 @@ class InsMOSNodelet : public nodelet::Nodelet {
 
   void processing_loop();
   void process(const Job& job);
+  // ~deskew: every point moved to the sensor frame at the stamp (insmos/deskew.hpp). When the
+  // times or the tf of the sweep's ends are missing, the points stay as they are and `summary`
+  // says why (warned, throttled, and counted in the diagnostics).
+  void deskew_points(const Job& job, PointsXYZI& points, ros1::ScanSummary& summary);
+  // The pose of `frame` in odom_frame at `time` (s), waiting for tf until `deadline` (wall);
+  // nullopt with tf's reason in `why`.
+  std::optional<Eigen::Isometry3d> wait_for_pose(const std::string& frame, double time, Clock::time_point deadline,
+                                                 std::string& why);
   void publish(const Job& job, const ros1::ConvertedCloud& converted, const SegmentationResult& result);
 
   ros1::Settings settings_;

@@ -185,6 +185,7 @@ Settings read_settings(const XmlRpc::XmlRpcValue& params, const std::string& def
   n.odom_frame = strip_leading_slash(p.text("odom_frame").value_or(n.odom_frame));
   if (n.odom_frame.empty()) p.fail("odom_frame", "expected a frame id");
   read_intensity(p, n);
+  n.deskew = p.boolean("deskew").value_or(n.deskew);
   n.tf_timeout = p.positive("tf_timeout", p.number("tf_timeout")).value_or(n.tf_timeout);
   n.queue_size = p.in_range("queue_size", p.integer("queue_size"), 1, 1000).value_or(n.queue_size);
   n.diagnostic_period = read_diagnostic_period(p, n.diagnostic_period);

@@ -27,7 +27,8 @@ struct NodeOptions {
   float intensity_scale = 1.0f;              // intensity = field value * scale
   float intensity_min = 0.0f;                // intensities outside [min, max] are clamped (counted)
   float intensity_max = 65535.0f;            // the widest sensor range the core scales by itself
-  double tf_timeout = 0.5;                   // s (wall) a scan may wait for its tf
+  bool deskew = false;                       // move each point to the stamp with its time and tf (deskew.hpp)
+  double tf_timeout = 0.5;                   // s (wall) a scan may wait for its tf (also the sweep's ends' tf)
   int queue_size = 5;                        // scans waiting for the core (for tf: max(this, 10))
   double diagnostic_period = 1.0;            // s (wall) between diagnostics
 };

@@ -6,11 +6,11 @@ namespace insmos::ros1 {
 namespace {
 
 constexpr const char* kLatencyNames[] = {
-    "tf wait", "queue wait", "convert", "core window", "core motion_net", "core detector",
+    "tf wait", "queue wait", "convert", "deskew", "core window", "core motion_net", "core detector",
     "core fusion", "core refinement", "core total", "publish", "end to end"};
 
 std::array<double, std::size(kLatencyNames)> latency_values(const ScanLatency& l) {
-  return {l.tf_wait, l.queue, l.convert, l.core.window, l.core.motion_net, l.core.detector,
+  return {l.tf_wait, l.queue, l.convert, l.deskew, l.core.window, l.core.motion_net, l.core.detector,
           l.core.fusion, l.core.refinement, l.core.total, l.publish, l.end_to_end};
 }
 
@@ -59,6 +59,12 @@ void ScanStats::answered(const ScanLatency& latency, const ScanSummary& summary)
   ++period_answered_;
   history_resets_ += summary.history_reset;
   clamped_intensities_ += summary.clamped_intensities;
+  deskewed_ += summary.deskewed;
+  points_without_time_ += summary.points_without_time;
+  if (summary.deskew_skipped) {
+    ++deskew_skipped_[static_cast<std::size_t>(*summary.deskew_skipped)];
+    ++period_deskew_skipped_;
+  }
   const auto values = latency_values(latency);
   for (std::size_t k = 0; k < kLatencies; ++k) latency_[k].add(values[k]);
   core_total_.add(latency.core.total);
@@ -78,6 +84,9 @@ void ScanStats::report(diagnostic_updater::DiagnosticStatusWrapper& status) {
   if (period_dropped_ > 0) {
     status.summaryf(diagnostic_msgs::DiagnosticStatus::WARN, "%lu scans dropped in the last %.1f s",
                     static_cast<unsigned long>(period_dropped_), period);
+  } else if (period_deskew_skipped_ > 0) {
+    status.summaryf(diagnostic_msgs::DiagnosticStatus::WARN, "%lu scans not de-skewed in the last %.1f s",
+                    static_cast<unsigned long>(period_deskew_skipped_), period);
   } else if (received_ == 0) {
     status.summary(diagnostic_msgs::DiagnosticStatus::OK, "waiting for clouds");
   } else {
@@ -94,6 +103,11 @@ void ScanStats::report(diagnostic_updater::DiagnosticStatusWrapper& status) {
   }
   status.add("history resets", history_resets_);
   status.add("intensities clamped", clamped_intensities_);
+  status.add("scans deskewed", deskewed_);
+  for (std::size_t k = 0; k < kSkips; ++k) {
+    status.add(std::string("deskew skipped: ") + skip_name(static_cast<DeskewSkip>(k)), deskew_skipped_[k]);
+  }
+  status.add("deskew points without time", points_without_time_);
   status.addf("input rate (Hz)", "%.2f", period > 0 ? double(period_received_) / period : 0.0);
   status.addf("output rate (Hz)", "%.2f", period > 0 ? double(period_answered_) / period : 0.0);
   for (std::size_t k = 0; k < kLatencies; ++k) {
@@ -111,7 +125,7 @@ void ScanStats::report(diagnostic_updater::DiagnosticStatusWrapper& status) {
   status.add("last scan window scans", last_.window_scans);
 
   period_start_ = now;
-  period_received_ = period_answered_ = period_dropped_ = 0;
+  period_received_ = period_answered_ = period_dropped_ = period_deskew_skipped_ = 0;
   latency_ = {};
 }
 

@@ -9,11 +9,13 @@
 #include <cstddef>
 #include <cstdint>
 #include <mutex>
+#include <optional>
 #include <string>
 
 #include <diagnostic_updater/DiagnosticStatusWrapper.h>
 
 #include "insmos/segmenter.hpp"
+#include "point_times.hpp"  // DeskewSkip
 
 namespace insmos::ros1 {
 
@@ -36,6 +38,7 @@ struct ScanLatency {
   double tf_wait = 0;    // arrival -> tf available
   double queue = 0;      // tf available -> core starts
   double convert = 0;    // PointCloud2 -> PointsXYZI
+  double deskew = 0;     // times, tf of the sweep's ends (waiting for it included), moving the points
   StageTimings core;     // the core's stages (total = Segmenter::process)
   double publish = 0;    // building and publishing the outputs
   double end_to_end = 0; // arrival -> outputs published
@@ -50,6 +53,9 @@ struct ScanSummary {
   std::size_t moving_boxes = 0;
   int window_scans = 0;
   bool history_reset = false;
+  bool deskewed = false;                      // ~deskew on and the scan was de-skewed
+  std::optional<DeskewSkip> deskew_skipped;   // ~deskew on but the scan ran as it came, and why
+  std::size_t points_without_time = 0;        // de-skewed scan: points whose time was unusable (left as they are)
 };
 
 class ScanStats {
@@ -77,13 +83,16 @@ class ScanStats {
   };
   static constexpr std::size_t kReasons = static_cast<std::size_t>(DropReason::kCount);
   // Latencies reported, in this order, with these names.
-  static constexpr std::size_t kLatencies = 11;
+  static constexpr std::size_t kLatencies = 12;
+  static constexpr std::size_t kSkips = static_cast<std::size_t>(DeskewSkip::kCount);
 
   mutable std::mutex mutex_;
   std::uint64_t received_ = 0, answered_ = 0, history_resets_ = 0, clamped_intensities_ = 0;
   std::array<std::uint64_t, kReasons> dropped_{};
+  std::uint64_t deskewed_ = 0, points_without_time_ = 0;
+  std::array<std::uint64_t, kSkips> deskew_skipped_{};
   // Since the previous report.
-  std::uint64_t period_received_ = 0, period_answered_ = 0, period_dropped_ = 0;
+  std::uint64_t period_received_ = 0, period_answered_ = 0, period_dropped_ = 0, period_deskew_skipped_ = 0;
   std::array<Accumulator, kLatencies> latency_{};
   // Since the start, for the two latencies that matter most to a user.
   Accumulator core_total_, end_to_end_;

@@ -197,8 +197,16 @@ TEST(Deskew, BadMotionAndSizesAreErrors) {
   Eigen::Isometry3d bad = id;
   bad.translation().x() = kNaN;
   EXPECT_THROW(SweepMotion({{0.0, bad}}), std::invalid_argument);
+  Eigen::Isometry3d slightly_off = id;  // R 0.1 % too long (tf2 accepts quaternions 1 % off unit length)
+  slightly_off.linear() *= 1.001;
+  const SweepMotion accepted({{0.0, slightly_off}});
+  EXPECT_LT((accepted.pose_at(0.0).linear() - Eigen::Matrix3d::Identity()).cwiseAbs().maxCoeff(), 1e-12)
+      << "made an exact rotation";
+  Eigen::Isometry3d mirrored = id;
+  mirrored.linear().diagonal() << 1, 1, -1;
+  EXPECT_THROW(SweepMotion({{0.0, mirrored}}), std::invalid_argument);
   Eigen::Isometry3d scaled = id;
-  scaled.linear() *= 1.01;
+  scaled.linear() *= 1.1;
   try {
     SweepMotion motion({{0.0, id}, {0.1, scaled}});
     FAIL() << "a scaled rotation was accepted";

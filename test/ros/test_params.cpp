@@ -41,6 +41,7 @@ TEST(Params, DefaultsWithoutParameters) {
     EXPECT_FLOAT_EQ(s.node.intensity_min, 0.0f);  // the widest range the core scales by itself
     EXPECT_FLOAT_EQ(s.node.intensity_max, 65535.0f);
     EXPECT_DOUBLE_EQ(s.node.diagnostic_period, 1.0);
+    EXPECT_FALSE(s.node.deskew);  // off by default: scans run as they come
     EXPECT_TRUE(s.unknown.empty());
   }
 }
@@ -57,6 +58,7 @@ TEST(Params, EveryParameterIsRead) {
   p["tf_timeout"] = 0.25;
   p["queue_size"] = 3;
   p["diagnostic_period"] = 0.2;
+  p["deskew"] = true;
   p["intensity_min"] = -1;
   p["intensity_max"] = 255.0;
   p["alpha0"] = 0.7;
@@ -76,6 +78,7 @@ TEST(Params, EveryParameterIsRead) {
   EXPECT_DOUBLE_EQ(s.node.tf_timeout, 0.25);
   EXPECT_EQ(s.node.queue_size, 3);
   EXPECT_DOUBLE_EQ(s.node.diagnostic_period, 0.2);
+  EXPECT_TRUE(s.node.deskew);
   EXPECT_FLOAT_EQ(s.node.intensity_min, -1.0f);
   EXPECT_FLOAT_EQ(s.node.intensity_max, 255.0f);
   EXPECT_EQ(s.unknown, std::vector<std::string>{"alhpa1"});
@@ -108,6 +111,7 @@ TEST(Params, BadValuesNameTheParameter) {
       {"n_scans", XmlRpc::XmlRpcValue(0), "in [1, 100]"},
       {"num_threads", XmlRpc::XmlRpcValue(0), "in [1, 256]"},
       {"refine", XmlRpc::XmlRpcValue(1), "true or false"},
+      {"deskew", XmlRpc::XmlRpcValue(std::string("yes")), "true or false"},
       {"tf_timeout", XmlRpc::XmlRpcValue(0.0), "> 0"},
       {"intensity_scale", XmlRpc::XmlRpcValue(-2.0), "in [1e-09, 1e+09]"},
       {"intensity_scale", XmlRpc::XmlRpcValue(1e300), "in [1e-09, 1e+09]"},  // beyond float
