@@ -38,8 +38,12 @@ struct PoseAtTime {
 /// motion beyond is not known, and extrapolating a bad pose would throw points far away).
 class SweepMotion {
  public:
+  /// tf2 accepts quaternions up to 1 % off unit length, i.e. R^T R up to ~2 % off I.
+  static constexpr double kRotationTolerance = 0.03;
+
   /// Throws std::invalid_argument naming the fault: no pose, a non-finite time or pose, times
-  /// not strictly increasing, or a rotation that is not one (|R^T R - I| > 1e-6).
+  /// not strictly increasing, or a rotation that is not one (|R^T R - I| > kRotationTolerance,
+  /// or a reflection). Rotations within the tolerance are made exact (normalised quaternions).
   explicit SweepMotion(std::vector<PoseAtTime> poses);
 
   Eigen::Isometry3d pose_at(double time) const;
