@@ -10,7 +10,8 @@ replaying at the bag's rate keeps the tests deterministic on a loaded 2-core mac
 is dropped because the machine was busy) and as fast as the node allows; `rosbag play` itself
 is exercised by the demo.launch test.
 
-Options change the stream to provoke each kind of failure: --withhold-tf (the scan's /tf is not
+Each answered scan records `xyz_moved_max`: how far ~labeled_points moved any input point
+(non-zero only under ~deskew). Options change the stream to provoke each kind of failure: --withhold-tf (the scan's /tf is not
 sent), --malformed (the cloud claims to be big-endian), --huge-header (the header claims 2^40
 points over 16 bytes of data), --zero-stamp (header.stamp 0), --huge-intensity (every third point
 gets an intensity of 1e6 ... 3e38), --slash-frame (every frame_id gets a leading slash, tf1
@@ -81,6 +82,9 @@ class Recorder:
             intensity = [data[offsets["intensity"] + k * step: offsets["intensity"] + k * step + 4]
                          for k in range(min(msg.width * msg.height, 2000))]
             summary["intensity_all_zero"] = all(v == b"\0\0\0\0" for v in intensity)
+            # The coordinates the core saw (x, y, z float32 at 0, 4, 8): compared with the input's
+            # by xyz_moved_max, then dropped (bytes are not JSON).
+            summary["_xyz"] = b"".join(data[k * step: k * step + 12] for k in range(msg.width * msg.height))
         self._store(msg.header.stamp, topic, summary)
 
     def on_boxes(self, raw, topic):
@@ -150,6 +154,30 @@ def with_huge_intensities(msg):
     for k in range(0, msg.width * msg.height, 3):
         struct.pack_into("<f", data, k * msg.point_step + offset, HUGE_INTENSITIES[(k // 3) % 4])
     msg.data = bytes(data)
+
+
+def xyz_moved_max(cloud, answer):
+    """How far (m, largest coordinate difference) the node moved any point of `cloud` in its
+    ~labeled_points (non-zero only where ~deskew moved points); None without an answer."""
+    xyz = answer.get("labeled_points", {}).pop("_xyz", None) if answer else None
+    if xyz is None:
+        return None
+    offsets = {f.name: f.offset for f in cloud.fields}
+    data, step = bytes(cloud.data), cloud.point_step
+    worst = 0.0
+    for k in range(len(xyz) // 12):
+        seen = struct.unpack_from("<fff", xyz, 12 * k)
+        sent = [struct.unpack_from("<f", data, k * step + offsets[c])[0] for c in "xyz"]
+        for a, b in zip(seen, sent):
+            if a == a and b == b:  # NaN points are answered as they came
+                worst = max(worst, abs(a - b))
+    return worst
+
+
+def without_bytes(answers):
+    for answer in answers:
+        if answer:
+            answer.get("labeled_points", {}).pop("_xyz", None)
 
 
 def expected_drop(scan, args_sets):
@@ -250,6 +278,7 @@ def main():
             # By scan, not by stamp: a looped bag repeats the stamps.
             if args.burst is None:
                 record["answer"] = recorder.answers.pop(stamp.to_nsec(), None)
+                record["xyz_moved_max"] = xyz_moved_max(msg, record["answer"])
             scans.append(record)
     elapsed = time.monotonic() - started
     # The counters settle: every scan answered or dropped, nothing pending.
@@ -260,6 +289,7 @@ def main():
     if args.burst is not None:
         for record in scans:
             record["answer"] = recorder.answers.pop(record["stamp"], None)
+    without_bytes([r["answer"] for r in scans] + list(recorder.answers.values()))
     result = {"scans": scans, "unexpected_answers": {str(k): v for k, v in recorder.answers.items()},
               "box_md5": recorder.box_md5, "box_types": recorder.box_types,
               "diagnostics": recorder.diagnostics, "diagnostics_level": recorder.diagnostics_level,
