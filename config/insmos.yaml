@@ -8,6 +8,7 @@ intensity_field: intensity  # cloud field used as intensity (reflectivity, remis
 intensity_scale: 1.0        # intensity = field value * scale (the model expects KITTI's 0..1 remission)
 num_threads: 2              # threads of the core; results do not depend on it
 refine: true                # instance-based refinement (paper Alg. 1)
+deskew: false               # move each point to the stamp with its time field (time/t/timestamp) and tf (docs/ROS.md §1)
 tf_timeout: 0.5             # s (wall clock) a scan may wait for its tf before it is dropped
 queue_size: 5               # scans waiting for the core, oldest dropped first (for tf: max(queue_size, 10))
 diagnostic_period: 1.0      # s between /diagnostics

@@ -72,7 +72,9 @@ struct DeskewStats {
 
 /// Moves every point (columns 0-2; the intensity stays) from the sensor frame at its time to the
 /// sensor frame at time 0, the stamp. `times` has one entry per point (s, relative to the stamp).
-/// Never makes a finite point non-finite. Throws std::invalid_argument when the sizes differ.
+/// The corrections are computed every 0.1 ms of the sweep and blended linearly in between (far
+/// below a millimetre off the exact motion). Never makes a finite point non-finite. Throws
+/// std::invalid_argument when the sizes differ.
 DeskewStats deskew(PointsXYZI& points, const std::vector<double>& times, const SweepMotion& motion,
                    const DeskewConfig& config = {});
 
