@@ -174,6 +174,29 @@ TEST(Deskew, PoseBetweenKnownPosesAndBeyond) {
   EXPECT_DOUBLE_EQ(motion.last_time(), 0.1);
 }
 
+TEST(Deskew, TheBlendedGridMatchesTheExactMotion) {
+  // Points 80 m away at scattered times of a sweep turning at 1 rad/s: each moved as the exact
+  // pose(0)^-1 pose(t) would move it, up to float rounding of 80 m coordinates.
+  const SweepMotion motion = motion_of(turning_car, {-0.1, -0.05, 0.0});
+  const int n = 997;
+  PointsXYZI points(n, 4);
+  std::vector<double> times;
+  for (int k = 0; k < n; ++k) {
+    const double a = 0.37 * k;
+    points.row(k) << float(80 * std::cos(a)), float(80 * std::sin(a)), float(0.01 * (k % 200) - 1), 0.f;
+    times.push_back(-0.1 * std::fmod(0.618034 * k, 1.0));
+  }
+  const PointsXYZI before = points;
+  deskew(points, times, motion);
+  const Eigen::Isometry3d to_stamp = motion.pose_at(0.0).inverse();
+  double worst = 0;
+  for (int k = 0; k < n; ++k) {
+    const Eigen::Vector3d exact = to_stamp * motion.pose_at(times[k]) * before.row(k).head<3>().cast<double>().transpose();
+    worst = std::max(worst, (points.row(k).head<3>().cast<double>().transpose() - exact).cwiseAbs().maxCoeff());
+  }
+  EXPECT_LT(worst, 2e-5);
+}
+
 TEST(Deskew, UsableTimeSpan) {
   const double inf = std::numeric_limits<double>::infinity();
   const auto span = usable_time_span({kNaN, 0.02, -0.04, inf, 7.0, -inf, 0.09});
