@@ -3,7 +3,8 @@
 # -fsanitize=fuzzer,address,undefined; the core and the tested src/ros sources are compiled in
 # with the same instrumentation. ROS headers and libraries come from Debian's /usr.
 #
-#   fuzz_cloud_conversion   sensor_msgs/PointCloud2 -> points (src/ros/cloud_conversion.cpp)
+#   fuzz_cloud_conversion   sensor_msgs/PointCloud2 -> points and point times, de-skew
+#                           (src/ros/cloud_conversion.cpp, point_times.cpp, src/core/deskew.cpp)
 #   fuzz_model_loader       model .json + .safetensors (src/core/model.cpp)
 #   fuzz_params             the private parameters (src/ros/params.cpp)
 cmake_minimum_required(VERSION 3.16)
@@ -44,6 +45,6 @@ function(insmos_fuzz_target name)
   target_link_libraries(${name} PRIVATE insmos_core_fuzz ${ROSTIME} ${CPP_COMMON} ${XMLRPCPP})
 endfunction()
 
-insmos_fuzz_target(fuzz_cloud_conversion ${ROOT}/src/ros/cloud_conversion.cpp)
+insmos_fuzz_target(fuzz_cloud_conversion ${ROOT}/src/ros/cloud_conversion.cpp ${ROOT}/src/ros/point_times.cpp)
 insmos_fuzz_target(fuzz_model_loader)
 insmos_fuzz_target(fuzz_params ${ROOT}/src/ros/params.cpp)

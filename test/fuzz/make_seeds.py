@@ -17,8 +17,9 @@ import struct
 from pathlib import Path
 
 CORPUS = Path(__file__).resolve().parent / "corpus"
-FLOAT32, FLOAT64, UINT16, UINT8 = 7, 8, 4, 2
-NAMES = {"x": 0, "y": 1, "z": 2, "intensity": 3, "reflectivity": 4, "ring": 5}
+FLOAT32, FLOAT64, UINT32, UINT16, UINT8 = 7, 8, 6, 4, 2
+NAMES = {"x": 0, "y": 1, "z": 2, "intensity": 3, "reflectivity": 4, "ring": 5, "time": 8, "t": 9, "timestamp": 10}
+STAMP = 1000.0  # the fuzz target's header.stamp
 
 
 def cloud(width, height, point_step, fields, values, row_padding=0, intensity_choice=0, scale=1.0,
@@ -29,7 +30,7 @@ def cloud(width, height, point_step, fields, values, row_padding=0, intensity_ch
                        intensity_choice, scale)
     for name, offset, datatype in fields:
         head += struct.pack("<BIBI", NAMES[name], offset, datatype, 1)
-    fmt = {FLOAT32: "<f", FLOAT64: "<d", UINT16: "<H", UINT8: "<B"}
+    fmt = {FLOAT32: "<f", FLOAT64: "<d", UINT32: "<I", UINT16: "<H", UINT8: "<B"}
     data = bytearray()
     for r in range(height):
         for c in range(width):
@@ -56,6 +57,13 @@ def cloud_seeds():
                                           row_padding=4, scale=0.5),
         "huge_intensity": cloud(3, 1, 16, f32, lambda k, n: 3e38 if n == "intensity" else xyzi(k, n)),
         "no_intensity": cloud(2, 1, 12, f32[:3], xyzi, intensity_choice=1),
+        # Per-point times (~deskew): Velodyne float32 s relative, Ouster uint32 ns, Hesai float64 absolute.
+        "velodyne_time": cloud(6, 1, 20, f32 + [("time", 16, FLOAT32)],
+                               lambda k, n: -0.1 + 0.02 * k if n == "time" else xyzi(k, n)),
+        "ouster_t": cloud(6, 1, 20, f32 + [("t", 16, UINT32)],
+                          lambda k, n: 20_000_000 * k if n == "t" else xyzi(k, n)),
+        "hesai_timestamp": cloud(6, 1, 24, f32 + [("timestamp", 16, FLOAT64)],
+                                 lambda k, n: STAMP + 0.02 * k if n == "timestamp" else xyzi(k, n)),
         "claims_2e40_points": struct.pack("<IIIIBBBf", 1 << 20, 1 << 20, 16, 16 << 20, 0, 4, 0, 1.0) +
         b"".join(struct.pack("<BIBI", NAMES[n], o, d, 1) for n, o, d in f32) + bytes(16),
     }
