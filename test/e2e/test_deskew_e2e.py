@@ -54,7 +54,7 @@ def test_deskew_counts_every_scan_by_what_it_could_do(ros, ros_env, sim_data):
 def test_deskew_off_reads_no_time_field(ros, ros_env, sim_data):
     """Off (the default), a cloud without a time field is not counted as skipped."""
     start_insmos(ros, sim_data, standalone=True)
-    result = play(ros, kitti_to_bag(ros_env, sim_data, "plain", "--last", "3"))
+    result = play(ros, kitti_to_bag(ros_env, sim_data, "first4", "--last", "3"))
     check_answers(result)
     assert all(s["xyz_moved_max"] == 0.0 for s in result["scans"])
     assert count(result, "scans answered") == 4
