@@ -112,11 +112,19 @@ def _init(args) -> int:
 
 
 def _report(args) -> int:
+    if args.only_real or not args.data:
+        from .report_real import update_real_section
+
+        if not args.real:
+            raise SystemExit("train.py report: give --data (the simulated dataset), --real SEQDIR, or both")
+        out = update_real_section(args.out, args.model, args.real, args.work, args.figures, offline=args.offline)
+        print(f"wrote the real-scans section of {out}")
+        return 0
     from .report import write_report
 
     notes = Path(args.notes).read_text() if args.notes else ""
     out = write_report(args.model, args.data, args.out, args.work, args.figures, offline=args.offline,
-                       ablation_runs=args.ablation_runs, real_kitti=args.real_kitti, scans=args.scans,
+                       ablation_runs=args.ablation_runs, real=args.real or (), scans=args.scans,
                        ablation_scans=args.ablation_scans, training_notes=notes, training_run=args.training_run,
                        warmup=args.warmup)
     print(f"wrote {out}")
@@ -230,13 +238,19 @@ def build_parser() -> argparse.ArgumentParser:
 
     rp = sub.add_parser("report", help="tables and pictures of docs/RESULTS.md from a model and a dataset")
     rp.add_argument("--model", required=True, help="the model to report (.json or .pt)")
-    rp.add_argument("--data", required=True, help="root made by `train.py dataset` (test/, generalization/)")
+    rp.add_argument("--data", default=None, help="root made by `train.py dataset` (test/, generalization/); without "
+                    "it only the real-scans section of --out is regenerated")
     rp.add_argument("--out", default="docs/RESULTS.md")
     rp.add_argument("--figures", default="docs/figures")
     rp.add_argument("--work", default=str(Path.home() / ".cache" / "insmos" / "report"), help="prediction cache")
     rp.add_argument("--offline", default=None, help="insmos_offline binary for the C++ column")
     rp.add_argument("--ablation-runs", default=None, help="folder with one fit run per ablation config")
-    rp.add_argument("--real-kitti", default=None, help="the real sequence folder (../shared/data/...)")
+    rp.add_argument("--real", "--real-kitti", action="append", default=[], metavar="SEQDIR",
+                    help="a real sequence folder (KITTI layout; labels/ and silver_labels/ scored where present): "
+                         "a subsection of \"Real scans\" each; repeatable")
+    rp.add_argument("--only-real", action="store_true",
+                    help="regenerate only the real-scans section of --out (between its marker comments), the rest "
+                         "of the page as it is")
     rp.add_argument("--scans", type=int, default=None, help="SCANS scans of every simulated sequence (default all)")
     rp.add_argument("--ablation-scans", type=int, default=80, help="K scans of every test sequence for the ablation")
     rp.add_argument("--warmup", type=int, default=0,

@@ -16,6 +16,7 @@ from .data.boxes import CLASS_NAMES, points_in_boxes, read_boxes
 from .data.kitti import Sequence, mos_class, read_label
 from .decision import Decision
 from .evaluate import evaluate
+from .report_real import figures_link, real_section
 from .report_runs import engine_run, labelled_predictions, predictions
 
 ABLATION_ROWS = [  # (run folder name, description); the paper's Table IV
@@ -237,37 +238,6 @@ def ablation_table(runs_root: Path, sequences, work, last, offline=None, first=0
     return "\n".join(lines)
 
 
-def real_kitti_section(model, seq_dir, work, figures: Path, offline=None) -> str:
-    """What the model predicts on the real scans: IoU on the labelled ones, boxes found."""
-    if not Path(seq_dir).is_dir():
-        return "The real scans (`../shared/data`) were not found; nothing to report."
-    out = predictions(sequence=seq_dir, work=work, **engine_run(model, work, offline))
-    seq = Sequence(seq_dir)
-    lines = ["| scan | points | predicted moving | true moving | TP | moving IoU | boxes (Car / Ped / Cyc; moving) |",
-             "|---|---|---|---|---|---|---|"]
-    for i in range(len(seq)):
-        frame = seq.frames[i]
-        pred = mos_class(read_label(out / "predictions" / f"{frame}.label")[0]) == 2
-        boxes = read_boxes(out / "boxes" / f"{frame}.txt")
-        counts = " / ".join(str(int((boxes["labels"] == c).sum())) for c in range(3))
-        counts += f"; {int(boxes['moving'].sum())}"
-        if seq.has_labels(i):
-            truth = seq.mos_labels(i) == 2
-            tp = int((pred & truth).sum())
-            denom = int((pred | truth).sum())
-            lines.append(f"| {frame} | {len(pred)} | {int(pred.sum())} | {int(truth.sum())} | {tp} | "
-                         f"{_fmt(tp / denom if denom else float('nan'))} | {counts} |")
-        elif i % 10 == 9:
-            lines.append(f"| {frame} | {len(pred)} | {int(pred.sum())} | (no labels) | | | {counts} |")
-    from .pictures import bev_picture
-
-    frame = seq.frames[min(19, len(seq) - 1)]
-    pred = mos_class(read_label(out / "predictions" / f"{frame}.label")[0]) == 2
-    bev_picture(figures / "real_kitti_00_000019.png", seq.scan(seq.index(frame))[:, :3], pred,
-                read_boxes(out / "boxes" / f"{frame}.txt"), title=f"real SemanticKITTI 00/{frame}: default model")
-    return "\n".join(lines) + f"\n\n![real scan](figures/real_kitti_00_000019.png)"
-
-
 def pictures(model, sequences, work, figures: Path, scans=(60,), last=None) -> list[str]:
     """BEV pictures of the given scans (of the reported ones: at most ``last``)."""
     from .pictures import bev_picture
@@ -353,10 +323,11 @@ def decision_section(model) -> str:
             f"{cal['network_iou']:.3f}, + refinement {cal['refined_iou']:.3f}. No test sequence took part in this choice.\n")
 
 
-def write_report(model, data_root, out_md, work, figures, offline=None, ablation_runs=None, real_kitti=None,
+def write_report(model, data_root, out_md, work, figures, offline=None, ablation_runs=None, real=(),
                  scans=None, ablation_scans=80, training_notes="", training_run=None, warmup=0) -> Path:
     """``scans``: the scans counted in every simulated sequence, after ``warmup`` scans that are
-    predicted (they fill the window) but not counted."""
+    predicted (they fill the window) but not counted; ``real``: real sequence folders, each with a
+    subsection of "Real scans" (report_real.py; every one of their scans counts)."""
     data_root, work, figures = Path(data_root), Path(work), Path(figures)
     figures.mkdir(parents=True, exist_ok=True)
     test = sorted(str(p) for p in (data_root / "test" / "sequences").iterdir())
@@ -401,9 +372,9 @@ def write_report(model, data_root, out_md, work, figures, offline=None, ablation
         parts += ["## Generalisation to other sensors (trained on hdl64 only, no fine-tuning)\n",
                   f"{which[:1].upper() + which[1:]} of every sequence, by {engine}.\n",
                   sequences_table(model, general, work, offline, last, warmup), ""]
-    if real_kitti:
-        parts += ["## The real SemanticKITTI scans in ../shared/data\n",
-                  real_kitti_section(model, real_kitti, work, figures, offline), ""]
+    out_md = Path(out_md)
+    if real:
+        parts += [real_section(model, real, work, figures, offline, figures_link=figures_link(out_md, figures)), ""]
     made = pictures(model, test, work, figures, last=last)
     parts += ["## Pictures\n", "Bird's-eye views (±40 m): red = moving points correctly found, orange = moving "
               "points missed, purple = static points called moving, grey = static; boxes red = moving, "

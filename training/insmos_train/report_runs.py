@@ -11,7 +11,9 @@ import ast
 import functools
 import hashlib
 import json
+import os
 import subprocess
+import time
 from pathlib import Path
 
 from .data.kitti import Sequence, mos_class, read_label
@@ -29,11 +31,12 @@ def model_stamp(model) -> str:
     return f"{p.resolve()}:{p.stat().st_mtime_ns}"
 
 
-def inference_sources() -> list[Path]:
-    """predict.py and every insmos_train module it imports, directly or not (the relative imports
-    of the package, read with ast), and the native kernel's source: what a prediction runs."""
+def inference_sources(entry: str = "predict.py") -> list[Path]:
+    """predict.py (or another entry module: baseline.py) and every insmos_train module it imports,
+    directly or not (the relative imports of the package, read with ast), and the native kernel's
+    source: what a prediction runs."""
     package = Path(__file__).resolve().parent
-    seen, todo = set(), [package / "predict.py"]
+    seen, todo = set(), [package / entry]
     while todo:
         f = todo.pop()
         if f in seen or not f.exists():
@@ -51,10 +54,10 @@ def inference_sources() -> list[Path]:
 
 
 @functools.lru_cache(maxsize=None)
-def python_code_stamp() -> str:
+def python_code_stamp(entry: str = "predict.py") -> str:
     """A hash of the sources a Python prediction runs (edits elsewhere, report.py say, keep the cache)."""
     h = hashlib.sha256()
-    for f in inference_sources():
+    for f in inference_sources(entry):
         h.update(f.name.encode() + f.read_bytes())
     return h.hexdigest()[:16]
 
@@ -75,15 +78,55 @@ def predictions(model, sequence, work: Path, refine=True, engine="python", offli
     out = work / "predictions" / key(model_stamp(model), Path(sequence).resolve(), engine + "+network", last,
                                      code_stamp(engine, offline))
     if not (out / "timing.json").exists():
-        if engine == "python":
-            predict_sequence(model, sequence, out, refine=True, last=last, progress=False, network_dir=out / "network")
-        else:
-            cmd = [str(offline), "--model", str(model), "--sequence", str(sequence), "--out", str(out),
-                   "--network-out", str(out / "network"), "--quiet"]
-            if last is not None:
-                cmd += ["--last", str(last)]
-            subprocess.run(cmd, check=True, capture_output=True, text=True)
+        with recorded_run(out, engine):
+            if engine == "python":
+                predict_sequence(model, sequence, out, refine=True, last=last, progress=False, network_dir=out / "network")
+            else:
+                cmd = [str(offline), "--model", str(model), "--sequence", str(sequence), "--out", str(out),
+                       "--network-out", str(out / "network"), "--quiet"]
+                if last is not None:
+                    cmd += ["--last", str(last)]
+                subprocess.run(cmd, check=True, capture_output=True, text=True)
     return out if refine else out / "network"
+
+
+class recorded_run:
+    """Writes OUT/run.json around a computation: the engine, the machine's CPUs and load average
+    before and after, the seconds it took. The report quotes it beside the timings, which are
+    those of that run (a cached one may be days old, or have shared the CPU with other work)."""
+
+    def __init__(self, out: Path, engine: str):
+        self.out, self.engine = Path(out), engine
+
+    def __enter__(self):
+        self.start, self.load = time.time(), os.getloadavg()[0]
+        return self
+
+    def __exit__(self, kind, value, tb):
+        if kind is None:
+            self.out.mkdir(parents=True, exist_ok=True)
+            info = dict(engine=self.engine, cpus=os.cpu_count(), load_before=round(self.load, 2),
+                        load_after=round(os.getloadavg()[0], 2), seconds=round(time.time() - self.start, 1),
+                        date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(self.start)))
+            (self.out / "run.json").write_text(json.dumps(info) + "\n")
+        return False
+
+
+def run_info(out: Path) -> dict | None:
+    path = Path(out) / "run.json"
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def baseline_predictions(sequence, work: Path, last=None) -> Path:
+    """Folder with predictions/ of the training-free free-space baseline (``train.py baseline``,
+    its default settings) on a sequence, computed once per baseline code."""
+    from .baseline import baseline_sequence
+
+    out = work / "baseline" / key(Path(sequence).resolve(), last, python_code_stamp("baseline.py"))
+    if not (out / "run.json").exists():
+        with recorded_run(out, "python baseline"):
+            baseline_sequence(sequence, out, last=last, progress=False)
+    return out
 
 
 def exported(checkpoint, work: Path) -> Path:
