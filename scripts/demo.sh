@@ -4,9 +4,14 @@
 #   2. simulate a 64-beam urban sequence (train.py simulate; kept in the demo folder),
 #   3. turn it into a rosbag (kitti_to_bag: PointCloud2 + /tf + /clock),
 #   4. play it through the nodelet with the shipped model models/default.json (launch/demo.launch),
-#   5. print what it found: scans in/out, moving IoU against the ground truth, boxes per class, latency.
+#   5. print what it found: scans in/out, moving share (warm-up and full-window scans apart), boxes a
+#      scan by class, latency, drops (the summary of `train.py report --real`), the moving IoU
+#      against the ground truth.
 # Options: --no-setup, --scans N (default 40), --rate R (bag playback rate, default 0.1: the core
 # needs about 1 s a scan on 2 cores), --model M.json, --out DIR (default ~/.cache/insmos/demo).
+# --bag BAG plays a bag of your own instead of steps 2-3 (PointCloud2 on --topic, default /points,
+# and tf odom -> its frame); --sequence SEQDIR names the sequence it was made from (kitti_to_bag),
+# whose labels/ and silver_labels/ it is then scored against.
 set -eo pipefail
 export PATH=/usr/sbin:/usr/bin:/sbin:/bin
 unset PYENV_VERSION PYTHONPATH
@@ -17,6 +22,9 @@ setup_args=()
 scans=40
 rate=0.1
 model="$repo/models/default.json"
+bag=
+sequence=
+topic=/points
 out=${INSMOS_DEMO_DIR:-$HOME/.cache/insmos/demo}
 while [ $# -gt 0 ]; do
   case "$1" in
@@ -25,6 +33,9 @@ while [ $# -gt 0 ]; do
     --rate) rate=$2; shift ;;
     --model) model=$(realpath "$2"); shift ;;
     --out) out=$2; shift ;;
+    --bag) bag=$(realpath "$2"); shift ;;
+    --sequence) sequence=$(realpath "$2"); shift ;;
+    --topic) topic=$2; shift ;;
     *) echo "demo.sh: unknown argument '$1'" >&2; exit 2 ;;
   esac
   shift
@@ -39,6 +50,12 @@ scripts/build.sh > "$repo/log/demo_build.log" 2>&1 || { tail -n 40 "$repo/log/de
 . install/setup.sh
 
 mkdir -p "$out"
+if [ -n "$bag" ]; then
+  echo "=== running insmos on $bag ($model)"
+  rm -rf "$out/run"
+  exec "$PY" scripts/demo_run.py --bag "$bag" ${sequence:+--sequence "$sequence"} --topic "$topic" --model "$model" \
+    --out "$out/run" --rate "$rate"
+fi
 seq_dir="$out/sim/sequences/00"
 if [ ! -f "$seq_dir/.demo_$scans" ]; then
   echo "=== simulating $scans hdl64 scans (urban, seed 7)"

@@ -1,9 +1,13 @@
 """The README demo's ROS part: a private roscore, the nodelet (`roslaunch insmos insmos.launch`), the bag
 played with `rosbag play --clock` (what launch/demo.launch does, but the nodelet is kept alive
-until it has answered the last scan), a recorder of what it publishes, and a summary scored
-against the ground truth.
+until it has answered the last scan), a recorder of what it publishes, and a summary: the one
+`train.py report --real` writes for a sequence (insmos_train/scan_summary.py: moving share on the
+warm-up and full-window scans, boxes a scan by class, latency, drops), scored against the
+sequence's labels where the bag was made from one (ground truth `labels/`, `silver_labels/`).
 
-    python scripts/demo_run.py --bag B.bag --sequence SEQDIR --model M.json --out DIR [--rate R]
+    python scripts/demo_run.py --bag B.bag [--sequence SEQDIR] --model M.json --out DIR [--rate R] [--topic T]
+
+Without --sequence (a bag of your own sensor) the scans are named by their order in the bag.
 
 Run by scripts/demo.sh with the project venv's Python (rospy comes from Debian's packages through
 the venv's system site packages) after the install space is sourced. Every process it starts is
@@ -20,7 +24,6 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -28,9 +31,10 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "training"))
 
-from insmos_train.data.boxes import CLASS_NAMES, write_boxes  # noqa: E402
+from insmos_train.data.boxes import write_boxes  # noqa: E402
 from insmos_train.data.kitti import Sequence, write_prediction  # noqa: E402
 from insmos_train.evaluate import evaluate  # noqa: E402
+from insmos_train.scan_summary import format_summary, read_records, score_scans, summarize, window_of  # noqa: E402
 
 POINTFIELD_DTYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
 
@@ -142,33 +146,45 @@ def to_box_array(boxes) -> np.ndarray:
     return np.array(rows, np.float64).reshape(-1, 7)
 
 
-def write_outputs(rec: Recorder, seq: Sequence, start_time: float, out: Path) -> int:
-    """predictions/ and boxes/ per scan, matched to the sequence by stamp."""
-    frame_stamps = np.array([(start_time + seq.time(i)) * 1e9 for i in range(len(seq))])
-    written = 0
+def bag_stamps(bag: str, topic: str) -> np.ndarray:
+    """The header stamps (ns) of the bag's clouds on ``topic``, in the bag's order."""
+    import rosbag
+
+    with rosbag.Bag(bag) as b:
+        stamps = [m.header.stamp.to_nsec() for _, m, _ in b.read_messages(topics=[topic])]
+    if not stamps:
+        raise SystemExit(f"demo_run.py: {bag} has no messages on {topic} (choose the cloud topic with --topic)")
+    return np.array(stamps, np.int64)
+
+
+def write_outputs(rec: Recorder, frames: list[str], frame_stamps: np.ndarray, out: Path) -> list[str]:
+    """predictions/ and boxes/ per answered scan, matched to the bag's scans by stamp; the frames
+    written, in the order of the bag."""
+    written = []
     for stamp, labels in rec.labels.items():
         i = int(np.argmin(np.abs(frame_stamps - stamp)))
         if abs(frame_stamps[i] - stamp) > 1e6:  # rospy.Time.from_sec truncates: allow 1 ms
             continue
-        frame = seq.frames[i]
+        frame = frames[i]
         write_prediction(out / "predictions" / f"{frame}.label", labels == 1)
         boxes = rec.boxes.get(stamp, [])
         moving_keys = {(round(b.pose.position.x, 4), round(b.pose.position.y, 4)) for b in rec.moving_boxes.get(stamp, [])}
         moving = [(round(b.pose.position.x, 4), round(b.pose.position.y, 4)) in moving_keys for b in boxes]
         write_boxes(out / "boxes" / f"{frame}.txt", to_box_array(boxes), [b.label for b in boxes],
                     [b.value for b in boxes], moving)
-        written += 1
-    return written
+        written.append(frame)
+    return sorted(written, key=frames.index)
 
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--bag", required=True)
-    p.add_argument("--sequence", required=True, help="the sequence the bag was made from (ground truth)")
+    p.add_argument("--sequence", default=None,
+                   help="the sequence the bag was made from (kitti_to_bag): scans named and scored by it")
+    p.add_argument("--topic", default="/points", help="the bag's cloud topic (default /points)")
     p.add_argument("--model", required=True)
     p.add_argument("--out", required=True)
     p.add_argument("--rate", type=float, default=0.1, help="bag playback rate (slow enough for this machine)")
-    p.add_argument("--start-time", type=float, default=1000.0, help="the bag's --start-time (kitti_to_bag)")
     p.add_argument("--timeout", type=float, default=900.0)
     args = p.parse_args()
 
@@ -179,7 +195,13 @@ def main() -> int:
                ROS_IP="127.0.0.1")
     os.environ.update(ROS_MASTER_URI=env["ROS_MASTER_URI"], ROS_HOME=env["ROS_HOME"], ROS_IP="127.0.0.1")
     procs = Processes(env, out / "logs")
-    seq = Sequence(args.sequence)
+    stamps = bag_stamps(args.bag, args.topic)
+    seq = Sequence(args.sequence) if args.sequence else None
+    if seq is not None and len(seq) != len(stamps):
+        raise SystemExit(f"demo_run.py: {args.bag} has {len(stamps)} clouds on {args.topic} but {args.sequence} "
+                         f"{len(seq)} scans: not the bag of that sequence")
+    frames = seq.frames if seq is not None else [f"{i:06d}" for i in range(len(stamps))]
+    n_scans = len(frames)
     try:
         procs.start("roscore", ["roscore", "-p", str(port)])
         import rosgraph
@@ -195,55 +217,59 @@ def main() -> int:
         rospy.set_param("/use_sim_time", True)
         rec = Recorder("/insmos")
         t0 = time.time()
-        node = procs.start("insmos", ["roslaunch", "insmos", "insmos.launch", "points:=/points",
+        node = procs.start("insmos", ["roslaunch", "insmos", "insmos.launch", f"points:={args.topic}",
                                       f"model:={Path(args.model).resolve()}"])
-        wait_for(lambda: subscribed(env["ROS_MASTER_URI"], "/points"), 120, "the nodelet to load the model", node,
+        wait_for(lambda: subscribed(env["ROS_MASTER_URI"], args.topic), 120, "the nodelet to load the model", node,
                  out / "logs" / "insmos.log")
-        print(f"playing {len(seq)} scans at rate {args.rate} through the nodelet (logs: {out / 'logs'})", flush=True)
+        print(f"playing {n_scans} scans at rate {args.rate} through the nodelet (logs: {out / 'logs'})", flush=True)
         # --wait-for-subscribers: the nodelet has subscribed, but rosbag play's publishers are new; without
         # waiting for their connections the first scan is published to nobody (40 in the bag, 39 received).
         player = procs.start("rosbag_play", ["rosbag", "play", "--clock", "--wait-for-subscribers", "-r", str(args.rate),
-                                             str(Path(args.bag).resolve()), "--topics", "/points", "/tf"])
+                                             str(Path(args.bag).resolve()), "--topics", args.topic, "/tf", "/tf_static"])
         wait_for(lambda: player.poll() is not None, args.timeout, "the bag to finish", node, out / "logs" / "insmos.log")
         # the player is done: the last scans are still being computed
-        wait_for(lambda: len(rec.labels) >= len(seq) or settled(rec, len(seq)), 120, "the last answers", node,
+        wait_for(lambda: len(rec.labels) >= n_scans or settled(rec, n_scans), 120, "the last answers", node,
                  out / "logs" / "insmos.log", fail=False)
         elapsed = time.time() - t0
         time.sleep(2.5)  # one more /diagnostics period, so the counts below are final
     finally:
         procs.stop_all()
-    written = write_outputs(rec, seq, args.start_time, out)
-    result = evaluate(out, args.sequence) if written else None
+    written = write_outputs(rec, frames, stamps, out)
     diag = rec.diagnostics
-    classes = Counter()
-    moving_classes = Counter()
-    for stamp, boxes in rec.boxes.items():
-        classes.update(CLASS_NAMES[b.label] for b in boxes)
-    for stamp, boxes in rec.moving_boxes.items():
-        moving_classes.update(CLASS_NAMES[b.label] for b in boxes)
-    summary = dict(scans_in_bag=len(seq), labelled_clouds_received=len(rec.labels),
+    drops = {k[len("dropped: "):]: v for k, v in diag.items() if k.startswith("dropped: ") and v != "0"}
+    latency = {"core": diag.get("latency core total since start (ms, mean/max)"),
+               "end to end": diag.get("latency end to end since start (ms, mean/max)")}
+    scan_summary = summarize(read_records(out, written), window_of(args.model), expected=n_scans, dropped=drops,
+                             latency={k: v for k, v in latency.items() if v is not None})
+    has_labels = seq is not None and any(seq.has_labels(seq.index(f)) for f in written)
+    result = evaluate(out, args.sequence) if has_labels else None
+    silver = None
+    if seq is not None and (seq.dir / "silver_labels").is_dir():
+        full = written[scan_summary["window"] - 1:]
+        silver = score_scans(out, seq.dir, "silver_labels", full) if full else None
+    summary = dict(scans_in_bag=n_scans, labelled_clouds_received=len(rec.labels),
                    scans_received=diag.get("scans received"), scans_answered=diag.get("scans answered"),
-                   scans_dropped=diag.get("scans dropped"),
-                   drops={k[len("dropped: "):]: v for k, v in diag.items() if k.startswith("dropped: ") and v != "0"},
-                   latency_core_ms=diag.get("latency core total since start (ms, mean/max)"),
-                   latency_end_to_end_ms=diag.get("latency end to end since start (ms, mean/max)"),
-                   boxes=dict(classes), moving_boxes=dict(moving_classes), seconds=round(elapsed, 1),
+                   scans_dropped=diag.get("scans dropped"), drops=drops,
+                   latency_core_ms=latency["core"], latency_end_to_end_ms=latency["end to end"],
+                   seconds=round(elapsed, 1), summary=scan_summary,
                    moving_iou=None if result is None else result["moving_iou"],
                    precision=None if result is None else result["precision"],
-                   recall=None if result is None else result["recall"])
+                   recall=None if result is None else result["recall"],
+                   silver=None if silver is None else {k: v for k, v in silver.items() if k != "per_scan"})
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     print()
     print(f"scans: {summary['scans_in_bag']} in the bag, {summary['scans_received']} received by the nodelet, "
           f"{summary['scans_answered']} answered, {summary['scans_dropped']} dropped {summary['drops'] or ''}; "
           f"{len(rec.labels)} labelled clouds recorded")
+    print(format_summary(scan_summary))
     if result is not None:
         print(f"moving IoU: {result['moving_iou']:.4f}  (precision {result['precision']:.3f}, recall "
               f"{result['recall']:.3f}, {result['scans']} labelled scans)")
-    print("boxes per class (all scans): " + ", ".join(f"{n} {classes.get(n, 0)} ({moving_classes.get(n, 0)} moving)"
-                                                      for n in CLASS_NAMES))
-    print(f"latency per scan, core (ms, mean/max): {summary['latency_core_ms']}; end to end: {summary['latency_end_to_end_ms']}")
+    if silver is not None:
+        print(f"against silver_labels/ (scans {full[0]}..{full[-1]}): moving IoU {silver['moving_iou']:.4f}, "
+              f"false moving points a scan (median) {silver['false_moving_median']:.0f}, missed {silver['missed_median']:.0f}")
     print(f"outputs: {out} (predictions/, boxes/, summary.json, logs/)")
-    ok = len(rec.labels) == len(seq)
+    ok = len(rec.labels) == n_scans
     return 0 if ok else 1
 
 
