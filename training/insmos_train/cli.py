@@ -116,7 +116,7 @@ def _report(args) -> int:
         from .report_real import update_real_section
 
         if not args.real:
-            raise SystemExit("train.py report: give --data (the simulated dataset), --real SEQDIR, or both")
+            raise ValueError("give --data (the simulated dataset), --real SEQDIR, or both")
         out = update_real_section(args.out, args.model, args.real, args.work, args.figures, offline=args.offline)
         print(f"wrote the real-scans section of {out}")
         return 0

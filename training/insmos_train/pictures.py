@@ -51,7 +51,7 @@ def bev_picture(path, xyz: np.ndarray, moving: np.ndarray, boxes: dict | None = 
                         ha="center")
     from matplotlib.lines import Line2D
 
-    keys = ([(MOVING_POINT, "moving, found"), (MISSED_POINT, "moving, missed"), (FALSE_POINT, "called moving, not")]
+    keys = ([(MOVING_POINT, "moving, found"), (MISSED_POINT, "moving, missed"), (FALSE_POINT, "called moving, labelled static")]
             if truth is not None else [(MOVING_POINT, "called moving")]) + [(STATIC_POINT, "static")]
     handles = [Line2D([], [], marker="o", linestyle="", color=c, label=t) for c, t in keys]
     if boxes is not None:
