@@ -131,3 +131,12 @@ def test_bad_bags_are_refused_naming_the_message(tmp_path, tilted):
     assert bag_to_kitti(other, tmp_path / "seq", "--topic", "/velodyne_points").returncode == 0
     assert "already holds 3 scans" in failure(other, tmp_path / "seq", "--topic", "/velodyne_points")
     assert bag_to_kitti(other, tmp_path / "seq", "--topic", "/velodyne_points", "--overwrite").returncode == 0
+
+
+def test_round_trip_of_real_scans(tmp_path, kitti_seq00):
+    """Three real KITTI scans: the same bytes; poses to 1e-6 although KITTI's rotations are not
+    exactly orthonormal (tf carries unit quaternions: 5e-7 apart on the 40 scans)."""
+    bag = kitti_to_bag(kitti_seq00, tmp_path / "real.bag", "--last", "2")
+    result = bag_to_kitti(bag, tmp_path / "back", "--calib", str(kitti_seq00 / "calib.txt"))
+    assert result.returncode == 0, result.stderr
+    assert_same_sequence(kitti_seq00, tmp_path / "back", 3)
