@@ -103,8 +103,7 @@ class recorded_run:
         return self
 
     def __exit__(self, kind, value, tb):
-        if kind is None:
-            self.out.mkdir(parents=True, exist_ok=True)
+        if kind is None and self.out.is_dir():  # a run that wrote nothing has nothing to describe
             info = dict(engine=self.engine, cpus=os.cpu_count(), load_before=round(self.load, 2),
                         load_after=round(os.getloadavg()[0], 2), seconds=round(time.time() - self.start, 1),
                         date=time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime(self.start)))
