@@ -10,7 +10,7 @@ set(INSMOS_HEADER_LAYERS
   nn/thread_pool.hpp nn/kernel_isa.hpp nn/sparse_tensor.hpp nn/sparse_conv.hpp nn/padded_conv.hpp
   nn/dense_conv.hpp
   # shared value types, file formats, small parts
-  types.hpp intensity.hpp kitti_io.hpp decision.hpp trace.hpp box_ops.hpp scan_window.hpp refinement.hpp
+  types.hpp box_filter.hpp intensity.hpp kitti_io.hpp decision.hpp trace.hpp box_ops.hpp scan_window.hpp refinement.hpp
   # the exported model, the network's stages, the network, the entry point
   model.hpp motion_net.hpp detector.hpp fusion.hpp network.hpp segmenter.hpp
   # adapters on top of the entry point (own targets)

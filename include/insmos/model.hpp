@@ -17,6 +17,7 @@
 #include <string>
 #include <vector>
 
+#include "insmos/box_filter.hpp"
 #include "insmos/decision.hpp"          // DecisionConfig
 #include "insmos/nn/dense_conv.hpp"     // Conv2dWeight, ConvTranspose2dWeight
 #include "insmos/nn/sparse_conv.hpp"    // ConvWeight
@@ -123,6 +124,8 @@ struct ModelInfo {
   std::vector<std::string> class_names;   // detection classes, index = Box::cls
   RefinementConfig refinement;            // the model's refinement defaults
   DecisionConfig decision;                // how logits become moving labels (argmax if the model has none)
+  /// config.detector.min_box_score (per class; optional: a model without it answers every box).
+  MinBoxScore min_box_score{};
 };
 
 struct Tensor {

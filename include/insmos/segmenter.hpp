@@ -12,6 +12,7 @@
 
 #include <Eigen/Geometry>
 
+#include "insmos/box_filter.hpp"  // MinBoxScore
 #include "insmos/intensity.hpp"
 #include "insmos/model.hpp"       // ModelInfo
 #include "insmos/refinement.hpp"  // RefinementConfig
@@ -28,6 +29,7 @@ struct SegmenterConfig {
   std::optional<int> n_scans;             // override the model's window length
   RefinementOverrides refinement;         // thresholds by name over the model's (refinement.hpp)
   IntensityConfig intensity;              // input intensities into [0, 1] (intensity.hpp)
+  MinBoxScoreOverrides min_box_score;     // per class over the model's (box_filter.hpp)
 };
 
 /// Milliseconds spent per stage of one scan (train.py predict's "window", "network", "refinement"
@@ -48,7 +50,9 @@ struct SegmentationResult {
   std::vector<float> probability;         // per input point, network moving probability (0 if unused)
   std::vector<std::int32_t> instance;     // per input point, 1 + index into boxes, 0 = none
   std::vector<std::uint8_t> valid;        // per input point, 1 if it entered the network
-  std::vector<Box> boxes;                 // detected boxes (sensor frame) with their moving state
+  std::vector<Box> boxes;                 // detected boxes at or above their class's min_box_score
+                                          // (sensor frame), with their moving state
+  std::size_t boxes_below_min_score = 0;  // detected boxes not answered (box_filter.hpp)
   std::size_t invalid_points = 0;         // NaN/Inf or beyond max_range: answered static
   bool history_reset = false;             // the stamp went backwards: the window restarted
   int window_scans = 0;                   // scans in this window (N, fewer after a start/reset)
@@ -84,6 +88,11 @@ class Segmenter {
   const RefinementConfig& refinement() const;
   /// Scans in the refinement's history (only full windows join it; at most theta0).
   std::size_t refinement_history_size() const;
+
+  /// Per class the score a box needs to be answered, from the next scan on; std::invalid_argument
+  /// naming the class's parameter when one is out of [0, 1] (nothing changes then).
+  void set_min_box_score(const MinBoxScore& min_score);
+  const MinBoxScore& min_box_score() const;
 
   const ModelInfo& model_info() const;
   /// The window length in use (SegmenterConfig::n_scans, else the model's) and the thread count.

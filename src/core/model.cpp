@@ -228,6 +228,21 @@ RefinementConfig parse_refinement(const Fields& r) {
   return c;
 }
 
+// Optional (models calibrated before it existed answer every box): one number in [0, 1] per
+// class of detector.classes, in that order.
+MinBoxScore parse_min_box_score(const Fields& d, const DetectorConfig& det) {
+  MinBoxScore m{};
+  if (!d.has("min_box_score")) return m;
+  const std::vector<double> v = d.numbers("min_box_score", det.n_classes());
+  for (std::size_t k = 0; k < v.size(); ++k) {
+    if (!(v[k] >= 0.0 && v[k] <= 1.0))
+      d.fail(d.name("min_box_score") + "[" + std::to_string(k) + "]",
+             "expected a score in [0, 1] (" + det.classes[k] + "), got " + std::to_string(v[k]));
+    m[k] = v[k];
+  }
+  return m;
+}
+
 // ---------------------------------------------------------------- the manifest
 using Manifest = std::map<std::string, std::vector<int64_t>>;
 
@@ -418,6 +433,7 @@ Model::Model(const std::string& json_path) {
   if (config_.detector.enabled) info_.class_names = config_.detector.classes;
   info_.refinement = parse_refinement(cfg.section("refinement"));
   info_.decision = parse_decision(cfg);
+  if (config_.detector.enabled) info_.min_box_score = parse_min_box_score(cfg.section("detector"), config_.detector);
 
   // The manifest of the .json and the safetensors header must both hold every needed tensor.
   const Manifest expected = expected_tensors(config_);

@@ -8,6 +8,7 @@
 #include <stdexcept>
 #include <string>
 
+#include "insmos/box_filter.hpp"
 #include "insmos/model.hpp"
 #include "insmos/network.hpp"
 #include "insmos/refinement.hpp"
@@ -54,6 +55,7 @@ struct Segmenter::Impl {
   ScanWindow window;
   Refiner refiner;
   IntensityRange intensity;
+  MinBoxScore min_box_score;
 
   explicit Impl(const SegmenterConfig& c)
       : config(c),
@@ -62,7 +64,8 @@ struct Segmenter::Impl {
         network(model, &pool),
         window(window_config(c, model.info().window)),
         refiner(apply_overrides(c.refinement, model.info().refinement)),
-        intensity(c.intensity) {
+        intensity(c.intensity),
+        min_box_score(apply_min_box_score(c.min_box_score, model.info().min_box_score)) {
     network.set_pruning(c.prune);
   }
 };
@@ -81,6 +84,11 @@ void Segmenter::set_refinement(const RefinementConfig& refinement) {
 }
 const RefinementConfig& Segmenter::refinement() const { return impl_->refiner.config(); }
 std::size_t Segmenter::refinement_history_size() const { return impl_->refiner.history().size(); }
+void Segmenter::set_min_box_score(const MinBoxScore& min_score) {
+  validate_min_box_score(min_score);
+  impl_->min_box_score = min_score;
+}
+const MinBoxScore& Segmenter::min_box_score() const { return impl_->min_box_score; }
 const ModelInfo& Segmenter::model_info() const { return impl_->model.info(); }
 int Segmenter::n_scans() const { return impl_->window.n_scans(); }
 int Segmenter::num_threads() const { return impl_->pool.size(); }
@@ -136,9 +144,19 @@ SegmentationResult Segmenter::process(const PointsXYZI& points, const Eigen::Iso
   } else {
     moving = net_moving;
   }
-  const std::vector<int32_t> owner = points_in_boxes(window.points, out.boxes, s.refiner.config().z_lift, n_current);
-  result.boxes = std::move(out.boxes);
-  for (std::size_t k = 0; k < result.boxes.size(); ++k) result.boxes[k].moving = box_moving[k] != 0;
+  // Publication (box_filter.hpp): the refinement above saw every box; the boxes answered, and
+  // so the instances of the points, are those at or above their class's min_box_score.
+  result.boxes.reserve(out.boxes.size());
+  for (std::size_t k = 0; k < out.boxes.size(); ++k) {
+    if (!published(out.boxes[k], s.min_box_score)) {
+      ++result.boxes_below_min_score;
+      continue;
+    }
+    result.boxes.push_back(out.boxes[k]);
+    result.boxes.back().moving = box_moving[k] != 0;
+  }
+  const std::vector<int32_t> owner =
+      points_in_boxes(window.points, result.boxes, s.refiner.config().z_lift, n_current);
 
   // ---- every input point answered (invalid ones static, probability 0, no instance)
   const std::size_t n = valid.size();

@@ -10,7 +10,7 @@
 // Usage (docs/OFFLINE.md):
 //   insmos_offline --model models/X.json --sequence SEQDIR --out OUTDIR [--threads N]
 //                  [--first A] [--last B] [--no-refine] [--no-prune] [--network-out NET] [--n-scans N]
-//                  [--refinement NAME=VALUE]...
+//                  [--refinement NAME=VALUE]... [--min-box-score CLASS=VALUE]...
 //                  [--progress-every K] [--quiet]
 //
 // Exit codes: 0 done, 1 failure while running, 2 bad arguments, model or sequence.
@@ -43,7 +43,7 @@ namespace {
 const char* kUsage =
     "usage: insmos_offline --model NAME.json --sequence SEQDIR --out OUTDIR [--threads N]\n"
     "                      [--first A] [--last B] [--no-refine] [--no-prune] [--network-out NET]\n"
-    "                      [--n-scans N] [--refinement NAME=VALUE]...\n"
+    "                      [--n-scans N] [--refinement NAME=VALUE]... [--min-box-score CLASS=VALUE]...\n"
     "                      [--progress-every K] [--quiet]\n"
     "\n"
     "Runs the InsMOS C++ core over the scans A..B (default: all) of a SemanticKITTI-layout\n"
@@ -61,6 +61,9 @@ const char* kUsage =
     "  --refinement NAME=VALUE\n"
     "                      a refinement threshold over the model's (alpha0, beta0, theta1, ...:\n"
     "                      include/insmos/refinement_parameters.def; range-checked)\n"
+    "  --min-box-score CLASS=VALUE\n"
+    "                      write only boxes of CLASS (Car, Pedestrian, Cyclist) scoring at least\n"
+    "                      VALUE in [0, 1], over the model's detector.min_box_score (CLASS=0: all)\n"
     "  --progress-every K  without a terminal, a progress line every K scans (default 10)\n"
     "  --quiet             no progress output\n";
 
@@ -77,6 +80,7 @@ struct Args {
   std::string network_out;
   std::optional<int> n_scans;
   RefinementOverrides refinement;
+  MinBoxScoreOverrides min_box_score;
   int progress_every = 10;
   bool quiet = false;
 };
@@ -89,6 +93,21 @@ long parse_long(const std::string& flag, const std::string& value) {
     return v;
   } catch (const std::exception&) {
     throw UsageError(flag + " expects an integer, got '" + value + "'");
+  }
+}
+
+// "NAME=VALUE" of --refinement and --min-box-score.
+std::pair<std::string, double> parse_setting(const std::string& flag, const std::string& setting) {
+  const std::size_t eq = setting.find('=');
+  if (eq == std::string::npos) throw UsageError(flag + " expects NAME=VALUE, got '" + setting + "'");
+  const std::string name = setting.substr(0, eq), number = setting.substr(eq + 1);
+  try {
+    std::size_t used = 0;
+    const double v = std::stod(number, &used);
+    if (used != number.size()) throw std::invalid_argument("trailing characters");
+    return {name, v};
+  } catch (const std::exception&) {
+    throw UsageError(flag + " " + name + " expects a number, got '" + number + "'");
   }
 }
 
@@ -126,21 +145,22 @@ Args parse_args(int argc, char** argv) {
       a.n_scans = static_cast<int>(parse_long(arg, value()));
       if (*a.n_scans < 1) throw UsageError("--n-scans must be >= 1");
     } else if (arg == "--refinement") {
-      const std::string setting = value();
-      const std::size_t eq = setting.find('=');
-      if (eq == std::string::npos) throw UsageError("--refinement expects NAME=VALUE, got '" + setting + "'");
-      const std::string name = setting.substr(0, eq), number = setting.substr(eq + 1);
-      try {
-        std::size_t used = 0;
-        a.refinement[name] = std::stod(number, &used);
-        if (used != number.size()) throw std::invalid_argument("trailing characters");
-      } catch (const std::exception&) {
-        throw UsageError("--refinement " + name + " expects a number, got '" + number + "'");
-      }
+      const auto [name, number] = parse_setting(arg, value());
+      a.refinement[name] = number;
       try {
         apply_overrides(a.refinement, RefinementConfig{});  // the name and the range, before the model loads
       } catch (const std::invalid_argument& e) {
         throw UsageError(std::string("--refinement ") + e.what());
+      }
+    } else if (arg == "--min-box-score") {
+      const auto [name, number] = parse_setting(arg, value());
+      const std::optional<ObjectClass> cls = parse_class(name);
+      if (!cls) throw UsageError("--min-box-score: unknown class '" + name + "' (Car, Pedestrian, Cyclist)");
+      a.min_box_score[static_cast<std::size_t>(*cls)] = number;
+      try {
+        apply_min_box_score(a.min_box_score, MinBoxScore{});  // the range, before the model loads
+      } catch (const std::invalid_argument& e) {
+        throw UsageError(std::string("--min-box-score ") + e.what());
       }
     } else if (arg == "--progress-every") {
       a.progress_every = static_cast<int>(parse_long(arg, value()));
@@ -226,6 +246,7 @@ int run(const Args& args) {
     config.prune = args.prune;
     config.n_scans = args.n_scans;
     config.refinement = args.refinement;
+    config.min_box_score = args.min_box_score;
     segmenter = std::make_unique<Segmenter>(config);
   } catch (const std::exception& e) {
     std::fprintf(stderr, "insmos_offline: bad model: %s\n", e.what());

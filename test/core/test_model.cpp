@@ -327,6 +327,21 @@ TEST_F(ModelLoader, AlphaStaticIsOffWhenAnOlderModelLacksIt) {
   EXPECT_ERROR_HAS(error_of(v.write(dir_)), "config.refinement.alpha_static: expected a number");
 }
 
+TEST_F(ModelLoader, MinBoxScoreIsZeroWithoutTheFieldAndIsChecked) {
+  TinyModel t;
+  ASSERT_FALSE(t.header["config"]["detector"].contains("min_box_score"));
+  EXPECT_EQ(Model(t.write(dir_)).info().min_box_score, (MinBoxScore{0, 0, 0}));  // every box
+  TinyModel u;
+  u.header["config"]["detector"]["min_box_score"] = {0.3, 0.25, 0.5};
+  EXPECT_EQ(Model(u.write(dir_)).info().min_box_score, (MinBoxScore{0.3, 0.25, 0.5}));
+  TinyModel v;
+  v.header["config"]["detector"]["min_box_score"] = {0.3, 0.25};
+  EXPECT_ERROR_HAS(error_of(v.write(dir_)), "config.detector.min_box_score: expected an array of 3 numbers");
+  TinyModel w;
+  w.header["config"]["detector"]["min_box_score"] = {0.3, 1.5, 0.5};
+  EXPECT_ERROR_HAS(error_of(w.write(dir_)), "config.detector.min_box_score[1]: expected a score in [0, 1] (Pedestrian)");
+}
+
 TEST_F(ModelLoader, RefinementValuesAreRangeChecked) {
   TinyModel t;
   t.header["config"]["refinement"]["alpha0"] = 1.5;

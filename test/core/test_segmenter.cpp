@@ -7,6 +7,7 @@
 // scripts/test.sh's pytest stage) makes such a model and runs these tests with it.
 #include "insmos/segmenter.hpp"
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdlib>
@@ -352,6 +353,88 @@ TEST(Segmenter, WithoutRefinementTheNetworkLabelsStand) {
     EXPECT_EQ(r.moving, r.network_moving);
     for (const Box& b : r.boxes) EXPECT_FALSE(b.moving);
   }
+}
+
+TEST(Segmenter, MinBoxScoreFiltersTheAnsweredBoxesNotTheLabels) {
+  REQUIRE_MODEL();
+  SegmenterConfig every = config_for(model_path);
+  for (auto& v : every.min_box_score) v = 0.0;  // every box
+  Segmenter all(every);
+  const int scans = all.n_scans() + 2;
+  std::vector<SegmentationResult> before;
+  std::vector<double> scores[kNumObjectClasses];
+  for (int k = 0; k < scans; ++k) {
+    before.push_back(all.process(street_scan(k, 1.0 * k), pose_x(1.0 * k), 0.1 * k));
+    EXPECT_EQ(before.back().boxes_below_min_score, 0u);
+    for (const Box& b : before.back().boxes) scores[static_cast<std::size_t>(b.cls)].push_back(b.score);
+  }
+  // Per class a threshold equal to a box's score (its median one): that box is at it, answered.
+  SegmenterConfig some = config_for(model_path);
+  MinBoxScore thresholds{};
+  std::size_t classes_split = 0;
+  for (std::size_t c = 0; c < kNumObjectClasses; ++c) {
+    if (scores[c].empty()) {
+      some.min_box_score[c] = 1.0;  // none to keep: a class nothing passes
+      thresholds[c] = 1.0;
+      continue;
+    }
+    std::sort(scores[c].begin(), scores[c].end());
+    thresholds[c] = scores[c][scores[c].size() / 2];
+    some.min_box_score[c] = thresholds[c];
+    classes_split += scores[c].front() < thresholds[c];
+  }
+  if (classes_split == 0) {
+    // An untrained model finds no box (test/e2e_core runs this with the tiny and a lively model):
+    // a threshold of 1 everywhere then must still leave every label as it was.
+    std::printf("[ INFO     ] no class with boxes of two scores: only the labels are compared\n");
+    thresholds = {1.0, 1.0, 1.0};
+    for (std::size_t c = 0; c < kNumObjectClasses; ++c) some.min_box_score[c] = 1.0;
+  }
+  Segmenter filtered(some);
+  EXPECT_EQ(filtered.min_box_score(), thresholds);
+  const double z_lift = filtered.refinement().z_lift;
+  std::size_t kept_total = 0, dropped_total = 0;
+  for (int k = 0; k < scans; ++k) {
+    const PointsXYZI pts = street_scan(k, 1.0 * k);
+    const SegmentationResult r = filtered.process(pts, pose_x(1.0 * k), 0.1 * k);
+    const SegmentationResult& b = before[static_cast<std::size_t>(k)];
+    // The refinement saw every box: the labels and probabilities are those of `all`.
+    EXPECT_EQ(r.moving, b.moving) << "scan " << k;
+    EXPECT_EQ(r.network_moving, b.network_moving) << "scan " << k;
+    EXPECT_EQ(r.probability, b.probability) << "scan " << k;
+    // The boxes answered: exactly those at or above their class's threshold, in order, states kept.
+    std::vector<Box> expected;
+    for (const Box& box : b.boxes)
+      if (box.score >= thresholds[static_cast<std::size_t>(box.cls)]) expected.push_back(box);
+    ASSERT_EQ(r.boxes.size(), expected.size()) << "scan " << k;
+    EXPECT_EQ(r.boxes_below_min_score, b.boxes.size() - expected.size());
+    for (std::size_t j = 0; j < expected.size(); ++j) {
+      EXPECT_EQ(r.boxes[j].score, expected[j].score);
+      EXPECT_EQ(r.boxes[j].cls, expected[j].cls);
+      EXPECT_EQ(r.boxes[j].moving, expected[j].moving);
+      EXPECT_EQ(r.boxes[j].center, expected[j].center);
+    }
+    kept_total += r.boxes.size();
+    dropped_total += r.boxes_below_min_score;
+    // Instances refer to the answered boxes: the first answered box holding the point.
+    for (std::size_t i = 0; i < r.instance.size(); ++i) {
+      const Eigen::Vector3d p = pts.row(static_cast<Eigen::Index>(i)).head<3>().cast<double>().transpose();
+      int32_t owner = 0;
+      for (std::size_t j = 0; j < r.boxes.size() && owner == 0; ++j)
+        if (inside_box(p, r.boxes[j], z_lift)) owner = static_cast<int32_t>(j) + 1;
+      ASSERT_EQ(r.instance[i], owner) << "scan " << k << " point " << i;
+    }
+  }
+  if (classes_split > 0) {
+    EXPECT_GT(kept_total, 0u);
+    EXPECT_GT(dropped_total, 0u);
+  }
+  std::printf("[ INFO     ] %zu boxes answered, %zu held back\n", kept_total, dropped_total);
+  EXPECT_THROW(filtered.set_min_box_score({0.5, 2.0, 0.5}), std::invalid_argument);
+  EXPECT_EQ(filtered.min_box_score(), thresholds);  // unchanged by the refused one
+  SegmenterConfig bad = config_for(model_path);
+  bad.min_box_score[0] = -0.5;
+  EXPECT_THROW(Segmenter{bad}, std::invalid_argument);
 }
 
 TEST(Segmenter, ConfigurationAndErrors) {

@@ -22,10 +22,11 @@ from .segmenter import Segmenter
 
 
 def predict_sequence(model_path, sequence_dir, out_dir, refine=True, first=0, last=None, device="cpu",
-                     threads=None, progress=True, network_dir=None) -> dict:
+                     threads=None, progress=True, network_dir=None, min_box_score: dict | None = None) -> dict:
     """Writes OUT/predictions/*.label, OUT/boxes/*.txt and OUT/timing.json; with ``network_dir``
     also the labels before refinement (NETWORK_DIR/predictions/*.label) from the same pass, which
-    is what --no-refine would give at half the cost of a second run."""
+    is what --no-refine would give at half the cost of a second run. ``min_box_score`` ({class:
+    score}) overrides the model's per-class minimum score of the boxes written."""
     if threads:
         torch.set_num_threads(int(threads))
     model = load_any(model_path)
@@ -36,7 +37,7 @@ def predict_sequence(model_path, sequence_dir, out_dir, refine=True, first=0, la
     if network_dir is not None:
         network_dir = Path(network_dir)
         (network_dir / "predictions").mkdir(parents=True, exist_ok=True)
-    segmenter = Segmenter(model, refine=refine, device=device)
+    segmenter = Segmenter(model, refine=refine, device=device, min_box_score=min_box_score)
     last = len(seq) - 1 if last is None else min(last, len(seq) - 1)
     timings = []
     for i in tqdm(range(first, last + 1), desc=f"predict {seq.name}", disable=not progress, unit="scan"):
