@@ -285,7 +285,9 @@ if(INSMOS_ROS)
     if(TARGET insmos_ros_tests)
       # catkin_add_gtest uses the plain target_link_libraries signature, so no insmos_ros_target.
       target_include_directories(insmos_ros_tests PRIVATE ${INSMOS_ROS_INCLUDE_DIRS})
-      target_compile_definitions(insmos_ros_tests PRIVATE ${INSMOS_ROS_DEFINITIONS})
+      # INSMOS_SOURCE_DIR: the marker test reads config/insmos.rviz's default view
+      target_compile_definitions(insmos_ros_tests PRIVATE ${INSMOS_ROS_DEFINITIONS}
+        INSMOS_SOURCE_DIR="${CMAKE_CURRENT_SOURCE_DIR}")
       target_compile_options(insmos_ros_tests PRIVATE ${INSMOS_WARNINGS})
       target_link_libraries(insmos_ros_tests insmos_core ${INSMOS_ROS_LIBRARIES})
       add_dependencies(insmos_ros_tests ${${PROJECT_NAME}_EXPORTED_TARGETS} ${catkin_EXPORTED_TARGETS})

@@ -11,6 +11,13 @@ refine: true                # instance-based refinement (paper Alg. 1)
 tf_timeout: 0.5             # s (wall clock) a scan may wait for its tf before it is dropped
 queue_size: 5               # scans waiting for the core, oldest dropped first (for tf: max(queue_size, 10))
 diagnostic_period: 1.0      # s between /diagnostics
+# marker_view_distance: 60.0  # m, rviz camera to sensor the marker text is sized for (config/insmos.rviz's)
+
+# Boxes published per class from this score on; unset: the model's detector.min_box_score (chosen
+# on validation data by train.py calibrate); 0 publishes every box the detector keeps.
+# min_box_score_car: 0.0
+# min_box_score_pedestrian: 0.0
+# min_box_score_cyclist: 0.0
 
 # Refinement thresholds: unset, the model's own values are used (DESIGN §5's defaults below; the
 # one table of them, with ranges, is include/insmos/refinement_parameters.def, and a test holds

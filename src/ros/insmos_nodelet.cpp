@@ -124,10 +124,11 @@ void InsMOSNodelet::load_model() {
     throw std::runtime_error("cannot load the model ~model = '" + path + "': " + e.what());
   }
   const ModelInfo& info = segmenter_->model_info();
-  NODELET_INFO("model '%s' (%s): window of %d scans every %.3f s, decision %s, refinement %s, %d threads",
+  NODELET_INFO("model '%s' (%s): window of %d scans every %.3f s, decision %s, refinement %s, %d threads, "
+               "boxes published from score (Car Pedestrian Cyclist) %s",
                info.path.c_str(), info.name.c_str(), settings_.segmenter.n_scans.value_or(info.window.n_scans),
                info.window.delta_t, describe(info.decision).c_str(), settings_.segmenter.refine ? "on" : "off",
-               settings_.segmenter.num_threads);
+               settings_.segmenter.num_threads, ros1::min_box_score_text(segmenter_->min_box_score()).c_str());
 }
 
 void InsMOSNodelet::start_reconfigure() {
@@ -194,6 +195,7 @@ void InsMOSNodelet::report(diagnostic_updater::DiagnosticStatusWrapper& status) 
   status.add("model", segmenter_->model_info().path);
   status.add("decision", describe(segmenter_->model_info().decision));
   status.add("refine", settings_.segmenter.refine);
+  status.add("min_box_score Car Pedestrian Cyclist", ros1::min_box_score_text(segmenter_->min_box_score()));
   std::lock_guard<std::mutex> lock(refinement_mutex_);
   for (const auto& [key, value] : ros1::refinement_diagnostics(refinement_in_use_)) status.add(key, value);
 }
@@ -423,6 +425,7 @@ void InsMOSNodelet::process(const Job& job) {
   summary.moving_boxes = static_cast<std::size_t>(
       std::count_if(result.boxes.begin(), result.boxes.end(), [](const Box& b) { return b.moving; }));
   summary.window_scans = result.window_scans;
+  summary.boxes_below_min_score = result.boxes_below_min_score;
   summary.history_reset = result.history_reset;
   stats_.answered(latency, summary);
 }
@@ -448,7 +451,8 @@ void InsMOSNodelet::publish(const Job& job, const ros1::ConvertedCloud& converte
     if (pub->getNumSubscribers()) pub->publish(ros1::boxes_message(header, result.boxes, selection));
   }
   if (markers_pub_.getNumSubscribers()) {
-    markers_pub_.publish(ros1::box_markers(header, result.boxes, segmenter_->model_info().class_names));
+    markers_pub_.publish(
+        ros1::box_markers(header, result.boxes, segmenter_->model_info().class_names, settings_.node.marker_view_distance));
   }
 }
 

@@ -1,6 +1,7 @@
 #include "params.hpp"
 
 #include <cmath>
+#include <cstdio>
 #include <map>
 #include <set>
 #include <sstream>
@@ -181,6 +182,13 @@ Settings read_settings(const XmlRpc::XmlRpcValue& params, const std::string& def
     throw ParameterError(std::string("~") + e.what());
   }
 
+  // Per class the score a box needs to be published (include/insmos/box_filter.hpp); unset: the
+  // model's detector.min_box_score.
+  for (std::size_t k = 0; k < kNumObjectClasses; ++k) {
+    const std::string name = min_box_score_parameter(static_cast<ObjectClass>(k));
+    s.segmenter.min_box_score[k] = p.in_range(name, p.number(name), 0.0, 1.0);
+  }
+
   NodeOptions& n = s.node;
   n.odom_frame = strip_leading_slash(p.text("odom_frame").value_or(n.odom_frame));
   if (n.odom_frame.empty()) p.fail("odom_frame", "expected a frame id");
@@ -188,9 +196,21 @@ Settings read_settings(const XmlRpc::XmlRpcValue& params, const std::string& def
   n.tf_timeout = p.positive("tf_timeout", p.number("tf_timeout")).value_or(n.tf_timeout);
   n.queue_size = p.in_range("queue_size", p.integer("queue_size"), 1, 1000).value_or(n.queue_size);
   n.diagnostic_period = read_diagnostic_period(p, n.diagnostic_period);
+  n.marker_view_distance =
+      p.in_range("marker_view_distance", p.number("marker_view_distance"), 1.0, 10000.0).value_or(n.marker_view_distance);
 
   s.unknown = p.unread();
   return s;
+}
+
+std::string min_box_score_text(const MinBoxScore& min_score) {
+  std::string text;
+  char value[32];
+  for (double v : min_score) {
+    std::snprintf(value, sizeof value, "%g", v);
+    text += (text.empty() ? "" : " ") + std::string(value);
+  }
+  return text;
 }
 
 void validate(const RefinementConfig& r) {

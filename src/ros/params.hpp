@@ -30,6 +30,8 @@ struct NodeOptions {
   double tf_timeout = 0.5;                   // s (wall) a scan may wait for its tf
   int queue_size = 5;                        // scans waiting for the core (for tf: max(this, 10))
   double diagnostic_period = 1.0;            // s (wall) between diagnostics
+  double marker_view_distance = 60.0;        // m, rviz camera to ego: the marker text is sized for it
+                                             // (config/insmos.rviz's Orbit view distance)
 };
 
 /// ~diagnostic_period's range (s).
@@ -45,6 +47,9 @@ struct Settings {
 /// `params` is the private namespace as a struct (absent or empty: every default).
 /// `default_model` is used when `model` is not given. Throws ParameterError.
 Settings read_settings(const XmlRpc::XmlRpcValue& params, const std::string& default_model);
+
+/// "0.3 0.25 0.4": per class (Car Pedestrian Cyclist), for the diagnostics and the start-up log.
+std::string min_box_score_text(const MinBoxScore& min_score);
 
 /// validate_refinement (the core's table) with its error as a ParameterError ("~alpha0: ...").
 void validate(const RefinementConfig& refinement);

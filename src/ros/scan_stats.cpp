@@ -108,6 +108,7 @@ void ScanStats::report(diagnostic_updater::DiagnosticStatusWrapper& status) {
   status.add("last scan moving points", last_.moving_points);
   status.add("last scan boxes", last_.boxes);
   status.add("last scan moving boxes", last_.moving_boxes);
+  status.add("last scan boxes below min_box_score", last_.boxes_below_min_score);
   status.add("last scan window scans", last_.window_scans);
 
   period_start_ = now;

@@ -48,6 +48,7 @@ struct ScanSummary {
   std::size_t moving_points = 0;
   std::size_t boxes = 0;
   std::size_t moving_boxes = 0;
+  std::size_t boxes_below_min_score = 0;  // detected, not published (~min_box_score_*)
   int window_scans = 0;
   bool history_reset = false;
 };

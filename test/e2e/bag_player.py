@@ -101,6 +101,7 @@ class Recorder:
         first = msg.markers[0]
         self._store(first.header.stamp, "markers", {
             "first_action": first.action, "count": len(msg.markers),
+            "namespaces": {ns: sum(m.ns == ns for m in msg.markers) for ns in {m.ns for m in msg.markers[1:]}},
             "frames": sorted({m.header.frame_id for m in msg.markers}),
             "texts": [m.text for m in msg.markers if m.text]})
 

@@ -100,7 +100,10 @@ def check_answers(result: dict, frame="velodyne") -> None:
         assert len(answer["boxes"]["boxes"]) == len(answer["moving_boxes"]["boxes"]) + len(answer["static_boxes"]["boxes"])
         markers = answer["markers"]
         assert markers["first_action"] == 3, "the marker array must start with DELETEALL"
-        assert markers["count"] == 1 + 2 * len(answer["boxes"]["boxes"])
+        n_boxes = len(answer["boxes"]["boxes"])
+        assert markers["count"] == 1 + 2 * n_boxes + markers["namespaces"].get("legend", 0)
+        assert markers["namespaces"].get("boxes", 0) == markers["namespaces"].get("labels", 0) == n_boxes
+        assert markers["namespaces"]["legend"] == 7, "the legend's lines (box_outputs.hpp, kLegendLines)"
         assert markers["frames"] == [frame]
     for topic in ("boxes", "moving_boxes", "static_boxes"):
         assert result["box_md5"][topic] == MD5_BOUNDING_BOX_ARRAY

@@ -41,8 +41,26 @@ TEST(Params, DefaultsWithoutParameters) {
     EXPECT_FLOAT_EQ(s.node.intensity_min, 0.0f);  // the widest range the core scales by itself
     EXPECT_FLOAT_EQ(s.node.intensity_max, 65535.0f);
     EXPECT_DOUBLE_EQ(s.node.diagnostic_period, 1.0);
+    EXPECT_DOUBLE_EQ(s.node.marker_view_distance, 60.0);
+    for (const auto& v : s.segmenter.min_box_score) EXPECT_FALSE(v.has_value());  // the model's
     EXPECT_TRUE(s.unknown.empty());
   }
+}
+
+TEST(Params, MinBoxScorePerClassOverTheModels) {
+  XmlRpc::XmlRpcValue p;
+  p["min_box_score_car"] = 0.35;
+  p["min_box_score_cyclist"] = 1;  // YAML "1"
+  p["marker_view_distance"] = 25.0;
+  const Settings s = read_settings(p, kDefaultModel);
+  EXPECT_TRUE(s.unknown.empty());
+  EXPECT_DOUBLE_EQ(s.node.marker_view_distance, 25.0);
+  MinBoxScore model = {0.2, 0.3, 0.4};
+  const MinBoxScore m = apply_min_box_score(s.segmenter.min_box_score, model);
+  EXPECT_DOUBLE_EQ(m[0], 0.35);
+  EXPECT_DOUBLE_EQ(m[1], 0.3);  // not given: the model's
+  EXPECT_DOUBLE_EQ(m[2], 1.0);
+  EXPECT_EQ(min_box_score_text(m), "0.35 0.3 1");
 }
 
 TEST(Params, EveryParameterIsRead) {
@@ -121,6 +139,10 @@ TEST(Params, BadValuesNameTheParameter) {
       // ros::WallDuration throw late in onInit and crashed the manager.
       {"diagnostic_period", XmlRpc::XmlRpcValue(1e-7), "in [0.05, 3600]"},
       {"diagnostic_period", XmlRpc::XmlRpcValue(1e10), "in [0.05, 3600]"},
+      {"min_box_score_car", XmlRpc::XmlRpcValue(1.5), "in [0, 1]"},
+      {"min_box_score_pedestrian", XmlRpc::XmlRpcValue(-0.1), "in [0, 1]"},
+      {"min_box_score_cyclist", XmlRpc::XmlRpcValue(std::string("high")), "expected a number"},
+      {"marker_view_distance", XmlRpc::XmlRpcValue(0.5), "in [1, 10000]"},
   };
   for (const Case& c : cases) {
     XmlRpc::XmlRpcValue p;
