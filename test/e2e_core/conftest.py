@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from e2e_core_harness import TRAIN, find_binary, make_lively_model, missing_binary_reason, run_checked, with_decision
+from e2e_core_harness import (LIVELY_MIN_BOX_SCORE, TRAIN, find_binary, make_lively_model, missing_binary_reason,
+                              run_checked, with_config, with_decision)
 
 
 def built_binary(name: str):
@@ -36,5 +37,8 @@ def core_data(tmp_path_factory):
     # The same weights under a calibrated-style rule: two-head mean against a threshold (docs/TRAINING.md, "Calibration").
     lively_threshold = with_decision(lively, root / "model" / "lively_threshold.json",
                                      dict(rule="threshold", moving_threshold=0.3, motion_head_weight=0.5))
+    # The same weights answering only boxes from a score on (the lively scores lie around 0.1).
+    lively_min_box_score = with_config(lively, root / "model" / "lively_min_box_score.json", "detector",
+                                       dict(min_box_score=list(LIVELY_MIN_BOX_SCORE)))
     return dict(root=root, sequence=root / "sim" / "sequences" / "00", tiny=root / "model" / "tiny.json",
-                lively=lively, lively_threshold=lively_threshold)
+                lively=lively, lively_threshold=lively_threshold, lively_min_box_score=lively_min_box_score)

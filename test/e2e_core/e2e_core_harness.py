@@ -43,6 +43,11 @@ def run_checked(cmd, timeout: float, env: dict | None = None) -> subprocess.Comp
     return proc
 
 
+# Per class (Car, Pedestrian, Cyclist) a min_box_score that splits the lively model's boxes (their
+# scores lie around the detector's 0.1 threshold): some answered, some held back.
+LIVELY_MIN_BOX_SCORE = (0.12, 0.12, 0.12)
+
+
 def make_lively_model(out_json: Path, config: str = "tiny", seed: int = 0) -> Path:
     """A random-weight model whose outputs exercise everything downstream of the network.
 
@@ -71,8 +76,17 @@ def make_lively_model(out_json: Path, config: str = "tiny", seed: int = 0) -> Pa
 
 def with_decision(model_json: Path, out_json: Path, decision: dict) -> Path:
     """A copy of an exported model's .json (same folder, same weights) with another decision rule."""
+    return with_config(model_json, out_json, "decision", decision)
+
+
+def with_config(model_json: Path, out_json: Path, section: str, values) -> Path:
+    """A copy of an exported model's .json (same folder, same weights) with config[section]
+    replaced (a dict section is updated key by key)."""
     header = json.loads(Path(model_json).read_text())
-    header["config"]["decision"] = decision
+    if isinstance(values, dict) and isinstance(header["config"].get(section), dict) and section != "decision":
+        header["config"][section].update(values)
+    else:
+        header["config"][section] = values
     out_json = Path(model_json).parent / Path(out_json).name
     out_json.write_text(json.dumps(header, indent=1) + "\n")
     return out_json

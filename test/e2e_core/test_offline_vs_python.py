@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from e2e_core_harness import TRAIN, run_checked
+from e2e_core_harness import LIVELY_MIN_BOX_SCORE, TRAIN, run_checked
 
 LABEL_AGREEMENT = 0.999
 CENTRE_TOL, SIZE_TOL, YAW_TOL, SCORE_TOL = 1e-3, 1e-3, 1e-3, 1e-4
@@ -57,8 +57,9 @@ def compare(cpp: Path, py: Path, scans: list[str]) -> dict:
 
 
 @pytest.mark.slow  # a PyTorch run over 10 scans: 1-3 min on 2 shared cores
-@pytest.mark.parametrize("refine,model_key", [(True, "lively"), (False, "lively"), (True, "lively_threshold")],
-                         ids=["refine", "no-refine", "threshold-decision"])
+@pytest.mark.parametrize("refine,model_key", [(True, "lively"), (False, "lively"), (True, "lively_threshold"),
+                                              (True, "lively_min_box_score")],
+                         ids=["refine", "no-refine", "threshold-decision", "min-box-score"])
 def test_offline_matches_train_py_predict(offline_bin, core_data, tmp_path, refine, model_key):
     seq, model = core_data["sequence"], core_data[model_key]
     flag = [] if refine else ["--no-refine"]
@@ -95,6 +96,29 @@ def test_refinement_changes_labels_on_this_data(offline_bin, core_data, tmp_path
     assert sum(int((a != b).sum()) for a, b in zip(labels["on"], labels["off"])) > 0
     assert len(list((tmp_path / "net" / "predictions").iterdir())) == len(refined)
     assert all(np.array_equal(a, b) for a, b in zip(labels["net"], labels["off"]))
+
+
+def test_min_box_score_holds_back_boxes_not_labels(offline_bin, core_data, tmp_path):
+    """The model's detector.min_box_score (or --min-box-score, the same) writes only the boxes at
+    or above their class's threshold, in order, and leaves every label as it was; so the
+    min-box-score case above compares a filter that really drops boxes."""
+    seq = core_data["sequence"]
+    runs = {"all": (core_data["lively"], []), "model": (core_data["lively_min_box_score"], []),
+            "flag": (core_data["lively"], [f"--min-box-score={c}={t}" for c, t in
+                                            zip(("Car", "Pedestrian", "Cyclist"), LIVELY_MIN_BOX_SCORE)])}
+    for name, (model, flags) in runs.items():
+        args = [offline_bin, "--model", model, "--sequence", seq, "--out", tmp_path / name, "--quiet"]
+        run_checked(args + [a for f in flags for a in f.split("=", 1)], timeout=900)
+    kept = dropped = 0
+    for p in sorted((tmp_path / "all" / "boxes").glob("*.txt")):
+        every = read_boxes(p)
+        expected = [b for b in every if float(b[1]) >= LIVELY_MIN_BOX_SCORE[("Car", "Pedestrian", "Cyclist").index(b[0])]]
+        for name in ("model", "flag"):
+            assert read_boxes(tmp_path / name / "boxes" / p.name) == expected, f"{name} {p.name}"
+            assert np.array_equal(np.fromfile(tmp_path / name / "predictions" / f"{p.stem}.label", np.uint32),
+                                  np.fromfile(tmp_path / "all" / "predictions" / f"{p.stem}.label", np.uint32))
+        kept, dropped = kept + len(expected), dropped + len(every) - len(expected)
+    assert kept > 0 and dropped > 0, f"{kept} boxes kept, {dropped} held back: LIVELY_MIN_BOX_SCORE splits nothing"
 
 
 def test_threshold_decision_changes_labels_on_this_data(offline_bin, core_data, tmp_path):

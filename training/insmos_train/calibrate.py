@@ -15,7 +15,14 @@ from the stored probabilities, so the whole grid costs one pass of the network:
   with a smaller moving share is static) from the model's own value and ``ALPHA_STATICS``. The
   decision and refinement are chosen together: the refinement changes which threshold is best.
 
-Scores are the moving IoU over the counted scans (labelled, from ``--warmup`` on), as
+* boxes (independent of the above: the detector's boxes and scores do not depend on the decision
+  or the refinement): per class the ``detector.min_box_score`` a box needs to be answered, from
+  ``BOX_SCORES``, the one with the best F1 of the boxes it keeps (a kept box is a true positive
+  when it matches a true box at the AP's BEV IoU, ``metrics.AP_IOU``, greedily best score first as
+  the AP matches them); of equal F1s the higher threshold (fewer boxes shown). ``--boxes-only``
+  chooses these alone and leaves the decision and the refinement as they are.
+
+Moving-label scores are the moving IoU over the counted scans (labelled, from ``--warmup`` on), as
 ``evaluate`` and ``report`` count them. Weights are never touched: only ``config.decision``,
 ``config.refinement`` (``beta0``, ``theta1``, ``alpha_static``) and a ``calibration`` record change.
 """
@@ -30,18 +37,20 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from .data.boxes import read_boxes
 from .data.kitti import Sequence
 from .decision import Decision
 from .export import load_exported, portable_path
-from .metrics import MovingIoU
+from .metrics import AP_IOU, BevAP, MovingIoU
 from .refinement import Refiner, box_point_sets
-from .segmenter import Segmenter
+from .segmenter import Segmenter, min_box_scores
 
 THRESHOLDS = tuple(round(0.5 + 0.05 * i, 2) for i in range(10))  # 0.5 ... 0.95
 HEAD_WEIGHTS = (0.0, 0.5)
 BETA0S = (0.5, 0.9)
 ALPHA_STATICS = (0.0, 0.3, 0.5, 0.6)  # up to alpha0: 0.6 leaves no box undecided
 TOP_DECISIONS = 5
+BOX_SCORES = tuple(round(0.1 + 0.05 * i, 2) for i in range(17))  # 0.1 (the detector's score_threshold) ... 0.9
 
 
 @dataclass
@@ -57,6 +66,7 @@ class ScanRecord:
     pose: np.ndarray
     counted: bool
     full_window: bool  # the network saw all N scans: the refinement's history may keep it
+    truth_boxes: dict | None = None  # ground-truth boxes of a counted scan
     members: dict = field(default_factory=dict)  # z_lift -> box_point_sets, shared by the candidates
 
     def box_members(self, z_lift: float) -> list:
@@ -70,7 +80,9 @@ def collect(model, sequences, warmup: int, scans: int | None, progress: bool = T
     records = []
     for seq_dir in sequences:
         seq = Sequence(seq_dir)
-        segmenter = Segmenter(model, refine=False)
+        # every detected box (a min_box_score of 0): the refinement sees them all, and the box
+        # thresholds are chosen on them
+        segmenter = Segmenter(model, refine=False, min_box_score={c: 0.0 for c in model.cfg["detector"]["classes"]})
         segmenter.decision = Decision()  # network_moving = the argmax labels
         last = len(seq) if scans is None else min(len(seq), warmup + scans)
         rows = []
@@ -78,12 +90,14 @@ def collect(model, sequences, warmup: int, scans: int | None, progress: bool = T
             points = seq.scan(i)
             r = segmenter.process(points, seq.pose(i), seq.time(i))
             labelled = seq.has_labels(i)
+            counted = labelled and i >= warmup
             truth = seq.mos_labels(i) if labelled else np.zeros(len(points), np.int64)
             v = r.valid
             rows.append(ScanRecord(
                 xyz=points[v, :3], heads=torch.from_numpy(r.head_probability[v]), argmax=r.network_moving[v],
                 truth=truth[v], missed_moving=int((truth[~v] == 2).sum()), boxes=r.boxes, pose=seq.pose(i),
-                counted=labelled and i >= warmup, full_window=r.window_scans == segmenter.window.n_scans))
+                counted=counted, full_window=r.window_scans == segmenter.window.n_scans,
+                truth_boxes=seq.boxes(i) if counted else None))
         records.append(rows)
     return records
 
@@ -133,14 +147,103 @@ def describe(d: Decision) -> str:
     return f"p > {d.moving_threshold:.2f}, {heads}"
 
 
+def box_table(matches: list[tuple[float, bool]], n_truth: int, thresholds=BOX_SCORES) -> list[dict]:
+    """Per threshold: the boxes at or above it, their true positives, precision, recall and F1."""
+    scores = np.array([m[0] for m in matches], np.float64)
+    tp = np.array([m[1] for m in matches], bool)
+    rows = []
+    for t in thresholds:
+        kept = scores >= t  # publication_mask's comparison
+        published, hits = int(kept.sum()), int((kept & tp).sum())
+        rows.append(dict(threshold=t, published=published, tp=hits, truth=n_truth,
+                         precision=hits / published if published else 0.0,
+                         recall=hits / n_truth if n_truth else 0.0,
+                         f1=2 * hits / (published + n_truth) if published + n_truth else 0.0))
+    return rows
+
+
+def choose_box_scores(pairs, classes, current) -> dict:
+    """Per class the threshold of best F1 (ties: the higher), from (predicted boxes, true boxes)
+    of the counted scans. A class without a true box in them keeps ``current`` (nothing to
+    choose on)."""
+    ap = BevAP()
+    for predicted, truth in pairs:
+        ap.add(predicted, truth)
+    chosen, tables = [], {}
+    for k, name in enumerate(classes):
+        table = box_table(ap.matches(name), ap.truth(name))
+        tables[name] = table
+        if ap.truth(name) == 0:
+            chosen.append(float(current[k]))
+            continue
+        best = max(reversed(table), key=lambda row: row["f1"])  # reversed: of equals, the higher threshold
+        chosen.append(best["threshold"])
+    return dict(min_box_score=chosen, box_tables=tables,
+                box_criterion=f"F1 of the boxes at or above the threshold, true positive at BEV IoU "
+                              f"{', '.join(f'{n} {AP_IOU[n]:g}' for n in classes)}; of equal F1s the higher threshold")
+
+
+def counted_box_pairs(records: list[list[ScanRecord]]) -> list[tuple[dict, dict]]:
+    return [(r.boxes, r.truth_boxes) for rows in records for r in rows if r.counted]
+
+
+def predicted_box_pairs(sequences, predictions, warmup: int, scans: int | None) -> list[tuple[dict, dict]]:
+    """(boxes of an earlier run, true boxes) of the counted scans: PRED/boxes/NNNNNN.txt as
+    ``train.py predict`` and ``insmos_offline`` write them, run with every class's
+    ``--min-box-score CLASS=0`` (a run that held boxes back would bias the choice upwards). The
+    same scans count as in a network pass (labelled, from ``warmup`` on, ``scans`` of them)."""
+    if len(predictions) != len(sequences):
+        raise ValueError(f"calibrate: {len(predictions)} prediction folders for {len(sequences)} sequences")
+    pairs = []
+    for seq_dir, pred in zip(sequences, predictions):
+        seq = Sequence(seq_dir)
+        last = len(seq) if scans is None else min(len(seq), warmup + scans)
+        for i in range(warmup, last):
+            if not seq.has_labels(i):
+                continue
+            path = Path(pred) / "boxes" / f"{seq.frames[i]}.txt"
+            if not path.exists():
+                raise FileNotFoundError(f"calibrate: {path}: no boxes for scan {seq.frames[i]} of {seq_dir}")
+            pairs.append((read_boxes(path), seq.boxes(i)))
+    return pairs
+
+
+def provenance(val_sequences) -> dict:
+    """The validation sequences relative to the data root (the folder above the splits:
+    ROOT/SPLIT/sequences/XX), named by its folder name, never one machine's absolute paths."""
+    resolved = [Path(s).resolve() for s in val_sequences]
+    data_root = Path(os.path.commonpath([p.parents[2] if len(p.parents) > 2 else p.parent for p in resolved]))
+    return dict(data_root=data_root.name, validation=[portable_path(p, data_root) for p in resolved])
+
+
 def calibrate(model_json, val_sequences, warmup: int = 9, scans: int | None = 40, write: bool = False,
-              progress: bool = True) -> dict:
-    """Scores every candidate, returns the table and the choice; ``write`` stores the choice."""
+              progress: bool = True, boxes_only: bool = False, predictions=None) -> dict:
+    """Scores every candidate, returns the table and the choice; ``write`` stores the choice.
+    ``boxes_only``: only the per-class min_box_score (the decision and refinement stay);
+    with ``predictions`` (a folder per sequence, predicted_box_pairs) it reads their boxes
+    instead of running the network."""
     model_json = Path(model_json)
     model = load_exported(model_json)
-    records = collect(model, val_sequences, warmup, scans, progress)
-    if not any(r.counted for rows in records for r in rows):
+    if predictions is not None and not boxes_only:
+        raise ValueError("calibrate: --predictions choose the boxes only (add --boxes-only)")
+    if not model.cfg["detector"]["enabled"]:
+        raise ValueError(f"calibrate: {model_json} has no detector (detector.enabled false): no boxes to choose on")
+    if predictions is None:
+        records = collect(model, val_sequences, warmup, scans, progress)
+        pairs = counted_box_pairs(records)
+    else:
+        pairs = predicted_box_pairs(val_sequences, predictions, warmup, scans)
+    if not pairs:
         raise ValueError("calibrate: no labelled scan from --warmup on in the validation sequences")
+    classes = model.cfg["detector"]["classes"]
+    boxes = dict(provenance(val_sequences), warmup=warmup, scans=scans, scans_counted=len(pairs),
+                 boxes_from="network pass" if predictions is None else "predictions",
+                 **choose_box_scores(pairs, classes, min_box_scores(model.cfg)))
+    if boxes_only:
+        result = dict(boxes=boxes, boxes_only=True)
+        if write:
+            write_choice(model_json, result)
+        return result
     table = [dict(decision=d, iou=score(records, d, None).iou) for d in decision_candidates()]
     top = sorted(range(len(table)), key=lambda i: -table[i]["iou"])[:TOP_DECISIONS]  # stable: argmax, then lower thresholds
     refinement = dict(model.cfg["refinement"])
@@ -148,20 +251,15 @@ def calibrate(model_json, val_sequences, warmup: int = 9, scans: int | None = 40
                for i in top for c in refinement_candidates(refinement)]
     best = max(refined, key=lambda row: row["iou"])  # first of equals: the better decision, the model's own values
     chosen = table[best["decision"]]
-    # Provenance relative to the data root (the folder above the splits: ROOT/SPLIT/sequences/XX),
-    # named by its folder name, never one machine's absolute paths.
-    resolved = [Path(s).resolve() for s in val_sequences]
-    data_root = Path(os.path.commonpath([p.parents[2] if len(p.parents) > 2 else p.parent for p in resolved]))
     result = dict(
-        data_root=data_root.name, validation=[portable_path(p, data_root) for p in resolved], warmup=warmup,
-        scans=scans,
+        **provenance(val_sequences), warmup=warmup, scans=scans,
         scans_counted=sum(r.counted for rows in records for r in rows),
         decisions=[dict(describe=describe(row["decision"]), **row["decision"].to_cfg(), iou=row["iou"]) for row in table],
         chosen=chosen["decision"].to_cfg(), network_iou=chosen["iou"], argmax_iou=table[0]["iou"],
         best_network_iou=table[top[0]]["iou"],
         refinement=[dict(row, decision=table[row["decision"]]["decision"].to_cfg()) for row in refined],
         chosen_beta0=best["beta0"], chosen_theta1=best["theta1"], chosen_alpha_static=best["alpha_static"],
-        refined_iou=best["iou"])
+        refined_iou=best["iou"], boxes=boxes)
     if write:
         write_choice(model_json, result)
     return result
@@ -169,16 +267,41 @@ def calibrate(model_json, val_sequences, warmup: int = 9, scans: int | None = 40
 
 def write_choice(model_json: Path, result: dict) -> None:
     header = json.loads(model_json.read_text())
+    boxes = result["boxes"]
+    header["config"]["detector"]["min_box_score"] = boxes["min_box_score"]
+    box_record = {k: v for k, v in boxes.items() if k != "box_tables"}
+    box_record["chosen"] = {name: next(row for row in table if row["threshold"] == t)
+                            for (name, table), t in zip(boxes["box_tables"].items(), boxes["min_box_score"])}
+    if result.get("boxes_only"):
+        header.setdefault("calibration", {})["boxes"] = box_record
+        model_json.write_text(json.dumps(header, indent=1) + "\n")
+        return
     header["config"]["decision"] = result["chosen"]
     header["config"]["refinement"]["beta0"] = result["chosen_beta0"]
     header["config"]["refinement"]["theta1"] = result["chosen_theta1"]
     header["config"]["refinement"]["alpha_static"] = result["chosen_alpha_static"]
     # The candidate tables are printed, not stored: the record says what was chosen, on what, how well.
-    header["calibration"] = {k: v for k, v in result.items() if k not in ("decisions", "refinement")}
+    header["calibration"] = {k: v for k, v in result.items() if k not in ("decisions", "refinement", "boxes")}
+    header["calibration"]["boxes"] = box_record
     model_json.write_text(json.dumps(header, indent=1) + "\n")
 
 
+def format_boxes(boxes: dict) -> list[str]:
+    lines = [f"boxes: {boxes['scans_counted']} counted scans of {', '.join(boxes['validation'])}; "
+             f"{boxes['box_criterion']}", "",
+             "| class | min_box_score | boxes | true | precision | recall | F1 |", "|---|---|---|---|---|---|---|"]
+    for (name, table), chosen in zip(boxes["box_tables"].items(), boxes["min_box_score"]):
+        for row in table:
+            mark = " **chosen**" if row["threshold"] == chosen else ""
+            lines.append(f"| {name} | {row['threshold']:.2f}{mark} | {row['published']} | {row['tp']} / {row['truth']} "
+                         f"| {row['precision']:.3f} | {row['recall']:.3f} | {row['f1']:.3f} |")
+    lines += ["", "chosen min_box_score: " + ", ".join(f"{n} {t:g}" for n, t in zip(boxes["box_tables"], boxes["min_box_score"]))]
+    return lines
+
+
 def format_result(result: dict) -> str:
+    if result.get("boxes_only"):
+        return "\n".join(format_boxes(result["boxes"]))
     lines = [f"validation: {', '.join(result['validation'])}; {result['scans_counted']} counted scans "
              f"(from scan {result['warmup']} on)", "", "| decision | moving IoU, network |", "|---|---|"]
     lines += [f"| {row['describe']} | {row['iou']:.3f} |" for row in result["decisions"]]
@@ -189,5 +312,6 @@ def format_result(result: dict) -> str:
     lines += ["", f"chosen: {describe(Decision(**result['chosen']))} (network IoU {result['network_iou']:.3f}; best "
               f"network-only {result['best_network_iou']:.3f}; argmax {result['argmax_iou']:.3f}), beta0 "
               f"{result['chosen_beta0']:g}, theta1 {result['chosen_theta1']}, alpha_static "
-              f"{result['chosen_alpha_static']:g} (IoU {result['refined_iou']:.3f})"]
+              f"{result['chosen_alpha_static']:g} (IoU {result['refined_iou']:.3f})", ""]
+    lines += format_boxes(result["boxes"])
     return "\n".join(lines)

@@ -60,11 +60,26 @@ def _fit(args) -> int:
     return 0
 
 
+def _class_values(items, option) -> dict:
+    """["Car=0.3", ...] -> {"Car": 0.3, ...}; the classes are checked by the model's list."""
+    values = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        try:
+            values[name] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep or not name:
+            raise SystemExit(f"{option}: expected CLASS=VALUE, got {item!r}")
+    return values
+
+
 def _predict(args) -> int:
     from .predict import predict_sequence
 
     summary = predict_sequence(args.model, args.sequence, args.out, refine=not args.no_refine, first=args.first,
-                               last=args.last, device=args.device, threads=args.threads, progress=not args.quiet)
+                               last=args.last, device=args.device, threads=args.threads, progress=not args.quiet,
+                               min_box_score=_class_values(args.min_box_score, "--min-box-score"))
     print(f"wrote {len(summary['scans'])} scans to {args.out}; median {summary['median_total_ms']:.1f} ms a scan")
     return 0
 
@@ -91,7 +106,8 @@ def _export(args) -> int:
 def _calibrate(args) -> int:
     from .calibrate import calibrate, format_result
 
-    result = calibrate(args.model, args.val_sequences, warmup=args.warmup, scans=args.scans, write=args.write)
+    result = calibrate(args.model, args.val_sequences, warmup=args.warmup, scans=args.scans, write=args.write,
+                       boxes_only=args.boxes_only, predictions=args.predictions)
     print(format_result(result))
     print(f"wrote the choice into {args.model}" if args.write else "(not written: add --write)")
     return 0
@@ -200,6 +216,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--device", default="cpu")
     r.add_argument("--threads", type=int, default=None)
     r.add_argument("--quiet", action="store_true")
+    r.add_argument("--min-box-score", action="append", default=[], metavar="CLASS=VALUE",
+                   help="answer only boxes of CLASS (Car, Pedestrian, Cyclist) scoring at least VALUE, over the "
+                        "model's detector.min_box_score (repeatable; CLASS=0 answers every box of the class)")
     r.set_defaults(run=_predict)
 
     x = sub.add_parser("export", help="checkpoint -> NAME.json + NAME.safetensors [+ parity fixtures]")
@@ -219,6 +238,12 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--warmup", type=int, default=9, help="scans run but not counted at the start of each sequence")
     c.add_argument("--scans", type=int, default=40, help="counted scans a sequence (from --warmup on)")
     c.add_argument("--write", action="store_true", help="store the choice in the model's .json")
+    c.add_argument("--boxes-only", action="store_true",
+                   help="choose only the per-class detector.min_box_score (the decision and refinement stay)")
+    c.add_argument("--predictions", nargs="+", default=None, metavar="PRED",
+                   help="with --boxes-only: the boxes of earlier runs, PRED/boxes/*.txt, one folder per validation "
+                        "sequence in their order (predict or insmos_offline with --min-box-score CLASS=0 for every "
+                        "class), instead of a network pass")
     c.set_defaults(run=_calibrate)
 
     i = sub.add_parser("init", help="export an untrained model (random weights), e.g. for tests")

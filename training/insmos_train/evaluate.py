@@ -62,7 +62,8 @@ def format_report(result: dict) -> str:
              f"precision: {result['precision']:.4f}  recall: {result['recall']:.4f}  "
              f"(TP {result['tp']}, FP {result['fp']}, FN {result['fn']}, {result['scans']} scans)"]
     for name, entry in result.get("bev_ap", {}).items():
-        lines.append(f"BEV AP {name}: {entry['ap']:.4f}  ({entry['truth']} true, {entry['predicted']} predicted)")
+        lines.append(f"BEV AP {name}: {entry['ap']:.4f}  ({entry['truth']} true, {entry['predicted']} predicted; "
+                     f"{entry['tp']} true positives: precision {entry['precision']:.4f}, recall {entry['recall']:.4f})")
     return "\n".join(lines)
 
 

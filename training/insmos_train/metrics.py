@@ -88,6 +88,15 @@ class BevAP:
                     taken[best] = True
                 self._scored[name].append((float(pred_scores[k]), best >= 0))
 
+    def matches(self, name: str) -> list[tuple[float, bool]]:
+        """(score, true positive) of every predicted box of the class, as matched for the AP
+        (greedily, best score first): a box's match does not depend on the boxes scored below it,
+        so the boxes at or above any score threshold are matched as these say."""
+        return list(self._scored[name])
+
+    def truth(self, name: str) -> int:
+        return self._n_truth[name]
+
     def ap(self, name: str) -> float:
         n_truth = self._n_truth[name]
         if n_truth == 0:
@@ -107,5 +116,13 @@ class BevAP:
         return float(np.sum((mrec[steps + 1] - mrec[steps]) * mpre[steps + 1]))
 
     def as_dict(self) -> dict:
-        return {name: dict(ap=self.ap(name), truth=self._n_truth[name], predicted=len(self._scored[name]))
-                for name in CLASS_NAMES}
+        """Per class the AP and, of all the predicted boxes, the true positives (at the AP's IoU)
+        with their precision and recall: what a user sees of the boxes answered."""
+        out = {}
+        for name in CLASS_NAMES:
+            predicted, truth = len(self._scored[name]), self._n_truth[name]
+            tp = sum(t for _, t in self._scored[name])
+            out[name] = dict(ap=self.ap(name), truth=truth, predicted=predicted, tp=tp,
+                             precision=tp / predicted if predicted else float("nan"),
+                             recall=tp / truth if truth else float("nan"))
+        return out

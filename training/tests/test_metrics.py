@@ -38,6 +38,12 @@ def test_bev_ap_perfect_and_missed():
     ap.add(dict(boxes=truth["boxes"][:1], labels=np.array([0]), scores=np.array([0.9])), truth)
     assert ap.ap("Car") == pytest.approx(0.5)
     assert np.isnan(ap.ap("Cyclist"))
+    # a false box too: the answered boxes' precision and recall at the AP's IoU
+    ap.add(dict(boxes=np.array([[30, 0, 0, 4, 2, 1.5, 0]]), labels=np.array([0]), scores=np.array([0.5])), truth)
+    car = ap.as_dict()["Car"]
+    assert (car["predicted"], car["tp"], car["truth"]) == (2, 1, 4)
+    assert car["precision"] == pytest.approx(0.5) and car["recall"] == pytest.approx(0.25)
+    assert np.isnan(ap.as_dict()["Cyclist"]["precision"])
 
 
 def make_sequence(root: Path):
