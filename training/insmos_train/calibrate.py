@@ -19,7 +19,8 @@ from the stored probabilities, so the whole grid costs one pass of the network:
   or the refinement): per class the ``detector.min_box_score`` a box needs to be answered, from
   ``BOX_SCORES``, the one with the best F1 of the boxes it keeps (a kept box is a true positive
   when it matches a true box at the AP's BEV IoU, ``metrics.AP_IOU``, greedily best score first as
-  the AP matches them); of equal F1s the higher threshold (fewer boxes shown). ``--boxes-only``
+  the AP matches them); of equal F1s the higher threshold (fewer boxes shown); a class with no
+  true or no predicted box keeps its value. ``--boxes-only``
   chooses these alone and leaves the decision and the refinement as they are.
 
 Moving-label scores are the moving IoU over the counted scans (labelled, from ``--warmup`` on), as
@@ -164,8 +165,8 @@ def box_table(matches: list[tuple[float, bool]], n_truth: int, thresholds=BOX_SC
 
 def choose_box_scores(pairs, classes, current) -> dict:
     """Per class the threshold of best F1 (ties: the higher), from (predicted boxes, true boxes)
-    of the counted scans. A class without a true box in them keeps ``current`` (nothing to
-    choose on)."""
+    of the counted scans. A class without a true box or without a predicted box in them keeps
+    ``current``: every threshold scores the same, there is nothing to choose on."""
     ap = BevAP()
     for predicted, truth in pairs:
         ap.add(predicted, truth)
@@ -173,7 +174,7 @@ def choose_box_scores(pairs, classes, current) -> dict:
     for k, name in enumerate(classes):
         table = box_table(ap.matches(name), ap.truth(name))
         tables[name] = table
-        if ap.truth(name) == 0:
+        if ap.truth(name) == 0 or not ap.matches(name):
             chosen.append(float(current[k]))
             continue
         best = max(reversed(table), key=lambda row: row["f1"])  # reversed: of equals, the higher threshold
@@ -270,7 +271,8 @@ def write_choice(model_json: Path, result: dict) -> None:
     boxes = result["boxes"]
     header["config"]["detector"]["min_box_score"] = boxes["min_box_score"]
     box_record = {k: v for k, v in boxes.items() if k != "box_tables"}
-    box_record["chosen"] = {name: next(row for row in table if row["threshold"] == t)
+    # per class the chosen row of its table; a class kept at its value (nothing to choose on): kept
+    box_record["chosen"] = {name: next((row for row in table if row["threshold"] == t), dict(threshold=t, kept=True))
                             for (name, table), t in zip(boxes["box_tables"].items(), boxes["min_box_score"])}
     if result.get("boxes_only"):
         header.setdefault("calibration", {})["boxes"] = box_record
@@ -295,7 +297,10 @@ def format_boxes(boxes: dict) -> list[str]:
             mark = " **chosen**" if row["threshold"] == chosen else ""
             lines.append(f"| {name} | {row['threshold']:.2f}{mark} | {row['published']} | {row['tp']} / {row['truth']} "
                          f"| {row['precision']:.3f} | {row['recall']:.3f} | {row['f1']:.3f} |")
-    lines += ["", "chosen min_box_score: " + ", ".join(f"{n} {t:g}" for n, t in zip(boxes["box_tables"], boxes["min_box_score"]))]
+    lines += ["", "chosen min_box_score: " + ", ".join(
+        f"{n} {t:g}" + ("" if any(row["threshold"] == t for row in boxes["box_tables"][n]) else " (kept: no true or no "
+                                                                                                "predicted box)")
+        for n, t in zip(boxes["box_tables"], boxes["min_box_score"]))]
     return lines
 
 

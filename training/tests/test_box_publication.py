@@ -101,7 +101,8 @@ def test_calibrate_chooses_the_threshold_of_best_f1_per_class():
     # threshold: <= 0.2: 4/7; 0.25-0.3: 4/6; 0.35-0.6: 4/5 (best); 0.65-0.7: 2/4; 0.75-0.8: 2/3.
     # Of the equal best, the highest: 0.6, where the 0.6 box is at the threshold and kept.
     # Cyclists: one true, never found: F1 0 everywhere, so the highest (show the fewest false ones).
-    # Pedestrians: no true box: nothing to choose on, the current value stays.
+    # Pedestrians: no true box: nothing to choose on, the current value stays (as for a class
+    # the model never predicts, below).
     pred = make_boxes([car(0), car(20), car(40), car(60), car(80), car(0, 30)], [0, 0, 0, 0, 0, 2],
                       [0.8, 0.6, 0.7, 0.3, 0.2, 0.5])
     truth = make_boxes([car(0), car(20), car(0, 60)], [0, 0, 2])
@@ -113,6 +114,9 @@ def test_calibrate_chooses_the_threshold_of_best_f1_per_class():
     assert cars[0.6]["f1"] == pytest.approx(0.8) and cars[0.6]["published"] == 3 and cars[0.6]["tp"] == 2
     assert cars[0.1]["f1"] == pytest.approx(4 / 7) and cars[0.7]["f1"] == pytest.approx(0.5)
     assert cars[0.6]["precision"] == pytest.approx(2 / 3) and cars[0.6]["recall"] == 1.0
+    never = choose_box_scores([(make_boxes(pred["boxes"][:1], [0], [0.8]), truth)], ["Car", "Pedestrian", "Cyclist"],
+                              [0.0, 0.45, 0.2])
+    assert never["min_box_score"] == [0.8, 0.45, 0.2]  # no cyclist box predicted: its value stays
     # the table's counts by hand
     rows = box_table([(0.5, True), (0.4, False)], 2, thresholds=(0.4, 0.45, 0.55))
     assert [(r["published"], r["tp"]) for r in rows] == [(2, 1), (1, 1), (0, 0)]
