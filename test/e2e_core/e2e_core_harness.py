@@ -43,9 +43,11 @@ def run_checked(cmd, timeout: float, env: dict | None = None) -> subprocess.Comp
     return proc
 
 
-# Per class (Car, Pedestrian, Cyclist) a min_box_score that splits the lively model's boxes (their
-# scores lie around the detector's 0.1 threshold): some answered, some held back.
-LIVELY_MIN_BOX_SCORE = (0.12, 0.12, 0.12)
+# Per class (Car, Pedestrian, Cyclist) a min_box_score that splits the lively model's boxes on
+# core_data's scans (their scores run from the detector's 0.1 to ~0.12): some answered, some held
+# back, moving car boxes (scores ~0.1007-0.1019) among those answered; each threshold lies >= 1e-4
+# (the C++/Python score tolerance) from every score there.
+LIVELY_MIN_BOX_SCORE = (0.1005, 0.1, 0.1055)
 
 
 def make_lively_model(out_json: Path, config: str = "tiny", seed: int = 0) -> Path:
