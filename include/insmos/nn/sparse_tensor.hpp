@@ -319,8 +319,6 @@ struct SparseTensor {
 
 /// The features of x on `set_id`, a time slice of x's set (a copy of x when it is x's set).
 SparseTensor restrict_to(const SparseTensor& x, int set_id);
-/// x on its sites with time >= t_min (CoordinateManager::time_slice).
-SparseTensor time_slice(const SparseTensor& x, std::optional<int32_t> t_min);
 
 // ---------------------------------------------------------------- points <-> voxels
 struct Voxelization {

@@ -199,9 +199,12 @@ namespace {
 
 /// Stable sort of n sites by (t, z, y, x) (x fastest, i.e. ascending packed key): order[i] is
 /// the item at sorted position i. LSD radix sort on a compact key (bounding-box relative
-/// coordinates), 11-bit digits, constant digits skipped.
-void sort_sites(const int32_t* coords, int64_t n, int dim, std::vector<int32_t>& order) {
+/// coordinates), 11-bit digits, constant digits skipped. `sorted_keys` (optional) receives the
+/// compact keys in sorted order: equal keys are equal sites (the key is injective on the box).
+void sort_sites(const int32_t* coords, int64_t n, int dim, std::vector<int32_t>& order,
+                std::vector<uint64_t>* sorted_keys = nullptr) {
   order.resize(static_cast<size_t>(n));
+  if (sorted_keys) sorted_keys->clear();
   if (n == 0) return;
   int32_t lo[kMaxSparseDim], hi[kMaxSparseDim];
   for (int d = 0; d < dim; ++d) lo[d] = hi[d] = coords[d];
@@ -247,6 +250,7 @@ void sort_sites(const int32_t* coords, int64_t n, int dim, std::vector<int32_t>&
     key.swap(key2);
     order.swap(idx2);
   }
+  if (sorted_keys) sorted_keys->swap(key);
 }
 
 /// Distinct sites of m items in order of first appearance, through one sort.
@@ -260,13 +264,13 @@ struct Unique {
 
 Unique unique_first(const int32_t* coords, int64_t m, int dim) {
   Unique u;
-  sort_sites(coords, m, dim, u.sorted);
+  std::vector<uint64_t> keys;  // adjacent equal keys: the same site (no coordinate compares)
+  sort_sites(coords, m, dim, u.sorted, &keys);
   u.run_of_item.resize(static_cast<size_t>(m));
   std::vector<int32_t> first_of_run;
   for (int64_t i = 0; i < m; ++i) {
     const int32_t item = u.sorted[i];
-    if (i == 0 || std::memcmp(coords + int64_t(item) * dim, coords + int64_t(u.sorted[i - 1]) * dim,
-                              sizeof(int32_t) * dim) != 0)
+    if (i == 0 || keys[static_cast<size_t>(i)] != keys[static_cast<size_t>(i - 1)])
       first_of_run.push_back(item);  // stable sort: the first item of a run is its smallest
     u.run_of_item[item] = static_cast<int32_t>(first_of_run.size()) - 1;
   }
@@ -910,9 +914,13 @@ int CoordinateManager::strided_set(int in_id, const Kernel& kernel, const Vec4i&
   const int64_t n_in = src.size();
   std::vector<int32_t> cand_in, cand_coords;
   std::vector<uint16_t> cand_tap;
-  cand_in.reserve(static_cast<size_t>(n_in));
-  cand_tap.reserve(static_cast<size_t>(n_in));
-  cand_coords.reserve(static_cast<size_t>(n_in) * dim);
+  // at most ceil(k / S) taps per dimension hit a multiple of the output stride: reserving that
+  // bound (1 for MotionNet's k2 s2, 8 for the detector's 3D k3 s2) spares the regrowth copies
+  int64_t per_site = 1;
+  for (int d = 0; d < dim; ++d) per_site *= (kernel.size[d] + factor[d] - 1) / factor[d];
+  cand_in.reserve(static_cast<size_t>(n_in * per_site));
+  cand_tap.reserve(static_cast<size_t>(n_in * per_site));
+  cand_coords.reserve(static_cast<size_t>(n_in * per_site) * dim);
   const int sx = kernel.size[0], sy = dim > 1 ? kernel.size[1] : 1, sz = dim > 2 ? kernel.size[2] : 1;
   std::vector<Divider> by_stride, by_factor;
   for (int d = 0; d < dim; ++d) {
@@ -1048,10 +1056,6 @@ SparseTensor restrict_to(const SparseTensor& x, int set_id) {
   FeatureMatrix f(static_cast<int64_t>(rows.size()), x.feats.cols());
   for (size_t i = 0; i < rows.size(); ++i) f.row(static_cast<int64_t>(i)) = x.feats.row(rows[i]);
   return SparseTensor(x.manager, set_id, std::move(f));
-}
-
-SparseTensor time_slice(const SparseTensor& x, std::optional<int32_t> t_min) {
-  return restrict_to(x, x.manager->time_slice(x.set_id, t_min));
 }
 
 // ---------------------------------------------------------------- points <-> voxels
