@@ -128,11 +128,60 @@ FeatureMatrix voxels_in_boxes(const int32_t* cells, int64_t n, const Detections&
     q.reach = (q.half[0] + q.half[1]) * (1 + 1e-9) + 1e-6;
     q.label = det.labels[k];
   }
-  parallel_ranges(pool, n, 4096, [&](int64_t begin, int64_t end, int) {
-    for (int64_t i = begin; i < end; ++i) {
+  // Testing every voxel against every box cost ~40 ms a scan with a trained model's ~100 boxes
+  // on 55k voxels. A coarse BEV grid over the voxels (cells of kBin × kBin voxels) lists, per
+  // cell and in box order, the boxes whose pre-check square (centre ± reach, widened by one voxel
+  // against rounding) overlaps it; each voxel runs the unchanged test against its cell's list
+  // only. A box outside that square fails the pre-check anyway, so the one-hot is the same.
+  constexpr int kBin = 8;
+  int32_t lo[2] = {cells[0], cells[1]}, hi[2] = {cells[0], cells[1]};
+  for (int64_t i = 1; i < n; ++i)
+    for (int d = 0; d < 2; ++d) {
+      lo[d] = std::min(lo[d], cells[3 * i + d]);
+      hi[d] = std::max(hi[d], cells[3 * i + d]);
+    }
+  const int64_t gx = (int64_t(hi[0]) - lo[0]) / kBin + 1, gy = (int64_t(hi[1]) - lo[1]) / kBin + 1;
+  auto bin_range = [&](double centre, double reach, int d, int64_t g, int64_t* b0, int64_t* b1) {
+    const double a = std::floor((centre - reach - 1 - lo[d]) / kBin), b = std::floor((centre + reach + 1 - lo[d]) / kBin);
+    if (std::isnan(a) || std::isnan(b)) {  // (inf − inf): listed everywhere, the test decides
+      *b0 = 0;
+      *b1 = g - 1;
+      return true;
+    }
+    if (b < 0 || a > static_cast<double>(g - 1)) return false;  // beyond every voxel
+    *b0 = a < 0 ? 0 : static_cast<int64_t>(a);
+    *b1 = b > static_cast<double>(g - 1) ? g - 1 : static_cast<int64_t>(b);
+    return true;
+  };
+  std::vector<std::array<int64_t, 4>> range(nb);
+  std::vector<char> listed(nb, 0);
+  std::vector<int64_t> begin(static_cast<size_t>(gx * gy + 1), 0);
+  for (size_t k = 0; k < nb; ++k) {
+    const Scaled& q = boxes[k];
+    std::array<int64_t, 4>& r = range[k];
+    if (q.label < 0 || q.label >= n_classes) continue;
+    if (!bin_range(q.centre[0], q.reach, 0, gx, &r[0], &r[1]) || !bin_range(q.centre[1], q.reach, 1, gy, &r[2], &r[3]))
+      continue;
+    listed[k] = 1;
+    for (int64_t y = r[2]; y <= r[3]; ++y)
+      for (int64_t x = r[0]; x <= r[1]; ++x) ++begin[static_cast<size_t>(y * gx + x + 1)];
+  }
+  for (size_t c = 1; c < begin.size(); ++c) begin[c] += begin[c - 1];
+  std::vector<int32_t> list(static_cast<size_t>(begin.back()));
+  std::vector<int64_t> fill(begin.begin(), begin.end() - 1);
+  for (size_t k = 0; k < nb; ++k) {
+    if (!listed[k]) continue;
+    const std::array<int64_t, 4>& r = range[k];
+    for (int64_t y = r[2]; y <= r[3]; ++y)
+      for (int64_t x = r[0]; x <= r[1]; ++x) list[static_cast<size_t>(fill[static_cast<size_t>(y * gx + x)]++)] = static_cast<int32_t>(k);
+  }
+  parallel_ranges(pool, n, 4096, [&](int64_t b, int64_t e, int) {
+    for (int64_t i = b; i < e; ++i) {
       const double v0 = cells[3 * i], v1 = cells[3 * i + 1], v2 = cells[3 * i + 2];
-      for (const Scaled& q : boxes) {
-        if (q.label < 0 || q.label >= n_classes || onehot(i, q.label) != 0.0f) continue;
+      const int64_t cell = (cells[3 * i + 1] - lo[1]) / kBin * gx + (cells[3 * i] - lo[0]) / kBin;
+      for (int64_t j = begin[static_cast<size_t>(cell)]; j < begin[static_cast<size_t>(cell) + 1]; ++j) {
+        const Scaled& q = boxes[static_cast<size_t>(list[static_cast<size_t>(j)])];
+        if (onehot(i, q.label) != 0.0f) continue;
         const double d0 = v0 - q.centre[0], d1 = v1 - q.centre[1], d2 = v2 - q.centre[2];
         if (std::abs(d0) > q.reach || std::abs(d1) > q.reach) continue;
         const double u = q.c * d0 + q.s * d1;

@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <random>
 
 #include "insmos/box_ops.hpp"
 #include "insmos/detector.hpp"
@@ -58,6 +59,60 @@ TEST(BoxOps, VoxelsInBoxesUseTheLevelsScale) {
   const FeatureMatrix r = voxels_in_boxes(cells.data(), 6, det, 3, {0, 0, 0}, 0.1, 2);
   EXPECT_EQ(r(1, 1), 0.0f);
   EXPECT_EQ(r(3, 1), 1.0f);
+}
+
+TEST(BoxOps, VoxelsInBoxesGiveTheAllPairsAnswer) {
+  // voxels_in_boxes only tests the boxes listed in a voxel's coarse BEV cell: the answer must be
+  // that of testing every voxel against every box (the definition, written out here), with
+  // rotated, tiny, huge, far-away and non-finite boxes, at strides 1 and 4.
+  std::mt19937 rng(5);
+  std::uniform_real_distribution<double> u01(0.0, 1.0);
+  const std::array<double, 3> origin{-60.0, -50.0, -3.0};
+  for (int stride : {1, 4}) {
+    const int64_t n = 20000;
+    std::vector<int32_t> cells(static_cast<size_t>(3 * n));
+    for (int64_t i = 0; i < n; ++i) {
+      cells[3 * i] = static_cast<int32_t>(u01(rng) * 1200 / stride);
+      cells[3 * i + 1] = static_cast<int32_t>(u01(rng) * 1000 / stride);
+      cells[3 * i + 2] = static_cast<int32_t>(u01(rng) * 40 / stride);
+    }
+    Detections det;
+    for (int k = 0; k < 150; ++k) {
+      const double l = k % 10 == 0 ? 30.0 : 0.3 + 5 * u01(rng);
+      det.boxes.push_back({-70 + 140 * u01(rng), -60 + 120 * u01(rng), -3 + 4 * u01(rng), l, 0.2 + 2 * u01(rng),
+                           0.5 + 2 * u01(rng), (u01(rng) - 0.5) * 7});
+      det.labels.push_back(k % 4 == 3 ? 7 : k % 3);  // label 7: no such class, ignored
+      det.scores.push_back(0.5);
+    }
+    det.boxes.push_back({0, 0, 0, std::nan(""), 1, 1, 0});
+    det.boxes.push_back({5, 5, 0, HUGE_VAL, 1, 1e9, 0.3});
+    det.boxes.push_back({std::nan(""), 0, 0, 2, 2, 2, 0});
+    for (int k = 0; k < 3; ++k) {
+      det.labels.push_back(k);
+      det.scores.push_back(0.5);
+    }
+    const FeatureMatrix got = voxels_in_boxes(cells.data(), n, det, 3, origin, 0.1, stride);
+    FeatureMatrix want = FeatureMatrix::Zero(n, 3);
+    const double scale = 0.1 * stride;
+    for (size_t k = 0; k < det.boxes.size(); ++k) {
+      const BoxParams& b = det.boxes[k];
+      if (det.labels[k] >= 3) continue;
+      const double c = std::cos(b[6]), s = std::sin(b[6]);
+      for (int64_t i = 0; i < n; ++i) {
+        double d[3], half[3];
+        for (int a = 0; a < 3; ++a) {
+          d[a] = cells[3 * i + a] - (b[static_cast<size_t>(a)] - origin[static_cast<size_t>(a)]) / scale;
+          half[a] = b[static_cast<size_t>(3 + a)] / scale / 2;
+        }
+        const double along = c * d[0] + s * d[1], across = -s * d[0] + c * d[1];
+        if (std::abs(along) <= half[0] && std::abs(across) <= half[1] && std::abs(d[2]) <= half[2])
+          want(i, det.labels[k]) = 1.0f;
+      }
+    }
+    EXPECT_GT(want.sum(), 100.0f) << "the case must put voxels in boxes";
+    EXPECT_LT(want.sum(), static_cast<float>(n)) << "and leave some out";
+    EXPECT_TRUE(got == want) << "stride " << stride << ": " << (got - want).cwiseAbs().sum() << " entries differ";
+  }
 }
 
 TEST(BoxOps, PointsInBoxesFirstBoxWinsAndTheLiftDropsTheGround) {
