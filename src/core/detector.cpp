@@ -199,6 +199,20 @@ DetectorOutput Detector::forward(const SparseTensor& x, NetworkTrace* trace, Sta
   auto mark = [&](const std::string& name) {
     if (marks) marks->mark(name);
   };
+  {
+    // The encoder's sets and kernel maps first, so that the stage times show them apart from
+    // the convolutions (the layers below find them in the manager's cache; the fusion module
+    // reuses the same maps).
+    CoordinateManager& m = *x.manager;
+    int id = x.set_id;
+    m.submanifold_map(id, k3_);
+    for (size_t s = 0; s < 3; ++s) {
+      id = m.strided_set(id, k3_, s2);
+      m.submanifold_map(id, k3_);
+    }
+    m.strided_set(id, conv_out_kernel_, Vec4i{1, 1, 2, 1});
+  }
+  mark("detector.encoder.maps");
   SparseTensor y = subm_conv(x, k3_, conv_input_, relu);
   if (trace) trace->add_sparse("detector.encoder.conv_input", y);
   y = subm_conv(y, k3_, conv1_, relu);
