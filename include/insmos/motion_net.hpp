@@ -23,11 +23,12 @@ SparseTensor window_tensor(CoordinateManager& manager, std::vector<int32_t> coor
 /// How many past scans each tensor of MotionNet's U-Net must cover so that its output covers
 /// `depth` past scans (t >= −depth), as motion_net.plan_depths in Python: level[i] the encoder
 /// level i (stem, down.0–2), up[i] up.i's block output, up_in[i] up.i's input. No depth: all.
+/// The stem's input is sliced by MotionNet::forward; the plan covers the U-Net.
 struct PruningPlan {
   std::array<std::optional<int32_t>, 4> level;
   std::array<std::optional<int32_t>, 3> up, up_in;
 };
-PruningPlan plan_depths(std::optional<int32_t> depth, int stem_reach, int block_reach);
+PruningPlan plan_depths(std::optional<int32_t> depth, int block_reach);
 
 /// How many scans before (and after) a site a submanifold conv with this kernel reads.
 inline int temporal_reach(const Kernel& k) { return (k.size[3] - 1) / 2; }

@@ -37,8 +37,7 @@ MotionNet::MotionNet(const Model& model) {
   out_ = pad_conv(model.sparse_linear("motion_net.out"));
 }
 
-PruningPlan plan_depths(std::optional<int32_t> depth, int stem_reach, int block_reach) {
-  (void)stem_reach;  // the stem's input is sliced by the caller; the plan covers the U-Net
+PruningPlan plan_depths(std::optional<int32_t> depth, int block_reach) {
   PruningPlan plan;
   if (!depth) return plan;
   const int32_t grow = 2 * block_reach;  // a BasicBlock: two convs of reach r
@@ -74,7 +73,7 @@ SparseTensor MotionNet::forward(const SparseTensor& x_full, std::optional<int32_
   };
   CoordinateManager& m = *x_full.manager;
   const int reach = temporal_reach(block_kernel_);
-  const PruningPlan plan = plan_depths(depth, temporal_reach(stem_kernel_), reach);
+  const PruningPlan plan = plan_depths(depth, reach);
   auto slice = [&](int id, std::optional<int32_t> d) { return m.time_slice(id, t_min_of(d)); };
   auto block_sets = [&](int in_id, std::optional<int32_t> d) {
     return BlockSets{slice(in_id, deeper(d, reach)), slice(in_id, d)};

@@ -94,7 +94,7 @@ class MotionNet(nn.Module):
     def forward(self, x: SparseTensor, depth: int | None = None) -> SparseTensor:
         """Logits on x's sites with t >= -depth (every site when depth is None): depth 0 gives
         the current scan's sites only, computing no more than they need (module doc)."""
-        plan = plan_depths(depth, self.stem_reach, self.down[0].block.reach)
+        plan = plan_depths(depth, self.down[0].block.reach)
         x = x.time_slice(None if depth is None else -(plan["level"][0] + self.stem_reach))
         levels = [self.stem(x, out_set=x.manager.time_slice(x.set_id, _t_min(plan["level"][0])))]
         for i, down in enumerate(self.down):
@@ -114,7 +114,7 @@ def _t_min(depth: int | None) -> int | None:
     return None if depth is None else -depth
 
 
-def plan_depths(depth: int | None, stem_reach: int, block_reach: int) -> dict:
+def plan_depths(depth: int | None, block_reach: int) -> dict:
     """How many past scans each tensor of the U-Net must cover for the output to cover ``depth``
     (None throughout when depth is None: the unpruned network).
 

@@ -200,8 +200,8 @@ def test_pruned_gradients_equal_the_full_ones(window, tiny_cfg):
 def test_pruning_plan_widens_by_each_blocks_temporal_reach():
     from insmos_train.motion_net import plan_depths
 
-    plan = plan_depths(0, stem_reach=0, block_reach=1)
+    plan = plan_depths(0, block_reach=1)
     assert plan["up"] == [4, 2, 0] and plan["up_in"] == [6, 4, 2]
     assert plan["level"] == [12, 10, 8, 6]  # the encoder's first levels need the whole window
-    assert plan_depths(None, 0, 1)["level"] == [None] * 4
-    assert plan_depths(0, 0, 0)["level"] == [0, 0, 0, 0]  # k_t = 1 everywhere: one scan suffices
+    assert plan_depths(None, 1)["level"] == [None] * 4
+    assert plan_depths(0, 0)["level"] == [0, 0, 0, 0]  # k_t = 1 everywhere: one scan suffices
