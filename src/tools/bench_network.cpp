@@ -3,6 +3,8 @@
 //
 //   bench_network --model M.json --sequence SEQ_DIR [--scan 19] [--threads 1,2] [--reps 3] [--prune on|off|on,off]
 //
+// --threads defaults to 1, 2, 4, … and the machine's core count.
+//
 // The window is the model's N scans ending at --scan, built by insmos::ScanWindow from the
 // sequence's poses and times. Thread counts are interleaved rep by rep (a shared machine drifts);
 // every stage reports its minimum over the reps in wall time and in process CPU time (the work,
@@ -16,6 +18,7 @@
 #include <map>
 #include <sstream>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "insmos/kitti_io.hpp"
@@ -54,8 +57,19 @@ std::string run_label(int run) {
   return buf;
 }
 
+/// 1, 2, 4, … up to the machine's core count, and the core count itself (lever 6 of issue 15:
+/// more threads must never be slower, so the default run shows every step up to all cores).
+std::vector<int> default_threads() {
+  const int cores = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
+  std::vector<int> out;
+  for (int t = 1; t < cores; t *= 2) out.push_back(t);
+  out.push_back(cores);
+  return out;
+}
+
 int usage() {
-  std::cerr << "usage: bench_network --model M.json --sequence SEQ_DIR [--scan 19] [--threads 1,2] [--reps 3] [--prune on|off|on,off]\n";
+  std::cerr << "usage: bench_network --model M.json --sequence SEQ_DIR [--scan 19] [--threads 1,2] [--reps 3] [--prune on|off|on,off]\n"
+               "  (--threads defaults to 1, 2, 4, ... and the core count)\n";
   return 2;
 }
 
@@ -65,7 +79,7 @@ int main(int argc, char** argv) {
   std::string model_path, seq_path;
   int scan = 19, reps = 3;
   std::vector<bool> prune_modes{true};
-  std::vector<int> threads{1, 2};
+  std::vector<int> threads = default_threads();
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
     auto value = [&]() -> std::string {
