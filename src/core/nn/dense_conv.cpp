@@ -140,19 +140,46 @@ INSMOS_INLINE void dense_tap(const DenseJob& j, int t, int tq, float* acc, const
   for (int cb = 0; cb < tq; cb += CB) simd::rows<V, NV, R>(a, j.c_in, j.c_in, s + cb, plane, ident, j.c_out, acc + cb, tq, 0);
 }
 
-/// The epilogue of a block (tap t for transposed convolutions): every valid position's output
-/// index is computed once, then each channel is a gather-free pass.
+/// The epilogue of a block (tap t for transposed convolutions): act(acc + bias) to the output.
 INSMOS_INLINE void dense_store(const DenseJob& j, int64_t q0, int tq, const float* acc, int t, int64_t* dst) {
+  if (j.accumulate_taps) {
+    // conv: the valid pixels of a block are runs of one output row, contiguous in the output
+    // too, so each (run, channel) is a plain loop the compiler vectorises (the per-element,
+    // indexed store below was ~15 % of a 3×3 conv); the same bias add and ReLU per element.
+    const int64_t out_plane = static_cast<int64_t>(j.out_h) * j.out_w;
+    const int64_t q_end = std::min<int64_t>(q0 + tq, j.n_q);
+    for (int64_t q = q0; q < q_end;) {
+      const int64_t y = q / j.grid_w, x = q % j.grid_w;
+      if (x >= j.out_w) {  // the kw − 1 columns computed past the row's end
+        q += j.grid_w - x;
+        continue;
+      }
+      const int64_t len = std::min<int64_t>(j.out_w - x, q_end - q);
+      const int64_t a0 = q - q0, o0 = y * j.out_w + x;
+      for (int co = 0; co < j.c_out; ++co) {
+        const float b = j.bias ? j.bias[co] : 0.0f;
+        const float* ar = acc + static_cast<int64_t>(co) * tq + a0;
+        float* o = j.out + co * out_plane + o0;
+        if (j.relu) {
+          for (int64_t i = 0; i < len; ++i) {
+            const float v = ar[i] + b;
+            o[i] = v > 0.0f ? v : 0.0f;
+          }
+        } else {
+          for (int64_t i = 0; i < len; ++i) o[i] = ar[i] + b;
+        }
+      }
+      q += len;
+    }
+    return;
+  }
   int n = 0;
   const int64_t out_plane = static_cast<int64_t>(j.out_h) * j.out_w;
   for (int i = 0; i < tq; ++i) {
     const int64_t q = q0 + i;
     if (q >= j.n_q) break;
     const int64_t y = q / j.grid_w, x = q % j.grid_w;
-    if (j.accumulate_taps)
-      dst[i] = x < j.out_w ? y * j.out_w + x : -1;
-    else
-      dst[i] = (y * j.kh + t / j.kw) * j.out_w + x * j.kw + t % j.kw;
+    dst[i] = (y * j.kh + t / j.kw) * j.out_w + x * j.kw + t % j.kw;
     n = i + 1;
   }
   for (int co = 0; co < j.c_out; ++co) {
@@ -160,7 +187,6 @@ INSMOS_INLINE void dense_store(const DenseJob& j, int64_t q0, int tq, const floa
     const float* ar = acc + static_cast<int64_t>(co) * tq;
     float* o = j.out + co * out_plane;
     for (int i = 0; i < n; ++i) {
-      if (dst[i] < 0) continue;
       float v = ar[i] + b;
       if (j.relu) v = v > 0.0f ? v : 0.0f;
       o[dst[i]] = v;
