@@ -40,15 +40,8 @@ class ThreadPool {
                        const std::function<void(int64_t begin, int64_t end, int worker)>& fn);
 
  private:
-  /// One call's tasks as a worker saw them when it woke (read under mutex_).
-  struct Job {
-    const std::function<void(int64_t, int)>* fn = nullptr;
-    uint32_t n_tasks = 0;
-    uint32_t epoch = 0;
-  };
   void worker_loop(int worker);
-  void run_tasks(int worker, const Job& job);
-  void run_call(uint32_t n_tasks, const std::function<void(int64_t, int)>& fn);
+  void run_tasks(int worker);
 
   int num_threads_ = 1;
   std::vector<std::thread> threads_;
@@ -57,19 +50,14 @@ class ThreadPool {
   std::condition_variable done_;
   std::mutex call_mutex_;  // one parallel_for at a time per pool
 
-  // State of the current call: fn_, n_tasks_ and generation_ are handed over under mutex_;
-  // tasks are claimed from ticket_ = (epoch << 32) | next task, so a worker that wakes late (the
-  // call already finished, or a later one running) can claim no task of a call it did not see.
-  // The caller waits for the claimed tasks only (completed_), never for workers to wake up: on a
-  // loaded machine a sleeping worker may not be scheduled for milliseconds, and waiting for every
-  // one of them on every call made 2 threads slower than 1 (issue 15, lever 6).
+  // state of the current call (guarded by mutex_ for the hand-over, atomics for the tasks)
   const std::function<void(int64_t, int)>* fn_ = nullptr;
-  uint32_t n_tasks_ = 0;
-  std::atomic<uint64_t> ticket_{0};
-  std::atomic<uint32_t> completed_{0};
+  int64_t n_tasks_ = 0;
+  std::atomic<int64_t> next_{0};
   std::atomic<bool> failed_{false};
   std::exception_ptr error_;
   uint64_t generation_ = 0;
+  int busy_ = 0;
   bool stop_ = false;
 };
 
