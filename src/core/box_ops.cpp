@@ -129,20 +129,25 @@ FeatureMatrix voxels_in_boxes(const int32_t* cells, int64_t n, const Detections&
     q.label = det.labels[k];
   }
   // Testing every voxel against every box cost ~40 ms a scan with a trained model's ~100 boxes
-  // on 55k voxels. A coarse BEV grid over the voxels (cells of kBin × kBin voxels) lists, per
+  // on 55k voxels. A coarse BEV grid over the voxels (cells of 8 × 8 voxels) lists, per
   // cell and in box order, the boxes whose pre-check square (centre ± reach, widened by one voxel
   // against rounding) overlaps it; each voxel runs the unchanged test against its cell's list
   // only. A box outside that square fails the pre-check anyway, so the one-hot is the same.
-  constexpr int kBin = 8;
   int32_t lo[2] = {cells[0], cells[1]}, hi[2] = {cells[0], cells[1]};
   for (int64_t i = 1; i < n; ++i)
     for (int d = 0; d < 2; ++d) {
       lo[d] = std::min(lo[d], cells[3 * i + d]);
       hi[d] = std::max(hi[d], cells[3 * i + d]);
     }
-  const int64_t gx = (int64_t(hi[0]) - lo[0]) / kBin + 1, gy = (int64_t(hi[1]) - lo[1]) / kBin + 1;
+  // 8 × 8 voxels a cell, coarser when the voxels are spread so far that the grid would outgrow them
+  int64_t bin = 8, gx = 0, gy = 0;
+  for (;; bin *= 2) {
+    gx = (int64_t(hi[0]) - lo[0]) / bin + 1;
+    gy = (int64_t(hi[1]) - lo[1]) / bin + 1;
+    if (gx * gy <= 4 * n + 4096) break;
+  }
   auto bin_range = [&](double centre, double reach, int d, int64_t g, int64_t* b0, int64_t* b1) {
-    const double a = std::floor((centre - reach - 1 - lo[d]) / kBin), b = std::floor((centre + reach + 1 - lo[d]) / kBin);
+    const double a = std::floor((centre - reach - 1 - lo[d]) / bin), b = std::floor((centre + reach + 1 - lo[d]) / bin);
     if (std::isnan(a) || std::isnan(b)) {  // (inf − inf): listed everywhere, the test decides
       *b0 = 0;
       *b1 = g - 1;
@@ -178,7 +183,7 @@ FeatureMatrix voxels_in_boxes(const int32_t* cells, int64_t n, const Detections&
   parallel_ranges(pool, n, 4096, [&](int64_t b, int64_t e, int) {
     for (int64_t i = b; i < e; ++i) {
       const double v0 = cells[3 * i], v1 = cells[3 * i + 1], v2 = cells[3 * i + 2];
-      const int64_t cell = (cells[3 * i + 1] - lo[1]) / kBin * gx + (cells[3 * i] - lo[0]) / kBin;
+      const int64_t cell = (int64_t(cells[3 * i + 1]) - lo[1]) / bin * gx + (int64_t(cells[3 * i]) - lo[0]) / bin;
       for (int64_t j = begin[static_cast<size_t>(cell)]; j < begin[static_cast<size_t>(cell) + 1]; ++j) {
         const Scaled& q = boxes[static_cast<size_t>(list[static_cast<size_t>(j)])];
         if (onehot(i, q.label) != 0.0f) continue;

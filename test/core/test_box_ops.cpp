@@ -76,6 +76,10 @@ TEST(BoxOps, VoxelsInBoxesGiveTheAllPairsAnswer) {
       cells[3 * i + 1] = static_cast<int32_t>(u01(rng) * 1000 / stride);
       cells[3 * i + 2] = static_cast<int32_t>(u01(rng) * 40 / stride);
     }
+    if (stride == 4) {  // two voxels far apart: the coarse grid must grow its cells, not its size
+      cells[0] = 32000;
+      cells[4] = -32000;
+    }
     Detections det;
     for (int k = 0; k < 150; ++k) {
       const double l = k % 10 == 0 ? 30.0 : 0.3 + 5 * u01(rng);
