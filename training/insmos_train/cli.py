@@ -20,6 +20,34 @@ def _simulate(args) -> int:
     return 0
 
 
+def _simstats(args) -> int:
+    from .sim import statistics
+
+    columns = []
+    for label, dirs in (("real", args.real), (args.sim_label, args.sim)):
+        if dirs:
+            columns.append((label, statistics.sequence_statistics(dirs, every=args.every, max_scans=args.scans)))
+    for item in args.also:
+        label, sep, path = item.partition("=")
+        if not sep:
+            raise SystemExit(f"simstats: --also {item!r}: expected LABEL=stats.json")
+        columns.append((label, json.loads(Path(path).read_text())))
+    if not columns:
+        raise SystemExit("simstats: give --real and/or --sim sequence folders")
+    statistics.write_comparison(args.out, columns)
+    print(statistics.comparison_table(columns))
+    if args.shadow:
+        shadows = [(label, statistics.blocked_beams(dirs, every=args.every, max_scans=args.scans))
+                   for label, dirs in (("real", args.real), (args.sim_label, args.sim)) if dirs]
+        statistics.shadow_figure(Path(args.out) / "shadow.png", shadows)
+        for label, blocked in shadows:
+            print(f"{label}: lowest rings blocked by the vehicle, 3° azimuth bins from -180°: "
+                  f"{', '.join(map(str, blocked.tolist()))}")
+    print(f"wrote {args.out}/comparison.md, comparison.png{', shadow.png' if args.shadow else ''} and "
+          f"stats_<label>.json")
+    return 0
+
+
 def _dataset(args) -> int:
     from .recipes import make_dataset
 
@@ -149,6 +177,20 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--scenario", default="urban", choices=SCENARIOS)
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(run=_simulate)
+
+    st = sub.add_parser("simstats", help="sensor statistics of real and simulated sequences side by side "
+                                         "(rings, return rate, dropout, range noise, ground, intensity)")
+    st.add_argument("--real", action="append", default=[], help="real sequence folder (repeatable, pooled)")
+    st.add_argument("--sim", action="append", default=[], help="simulated sequence folder (repeatable, pooled)")
+    st.add_argument("--sim-label", default="simulated", help="column name of the --sim sequences")
+    st.add_argument("--also", action="append", default=[],
+                    help="LABEL=stats.json: a column from an earlier run (e.g. the simulator before a change)")
+    st.add_argument("--shadow", action="store_true",
+                    help="also measure the vehicle's own shadow (lowest rings blocked, by azimuth): OUT/shadow.png")
+    st.add_argument("--every", type=int, default=1, help="measure every K-th scan")
+    st.add_argument("--scans", type=int, default=None, help="at most SCANS scans of each sequence")
+    st.add_argument("--out", required=True, help="writes OUT/comparison.md, comparison.png, stats_<label>.json")
+    st.set_defaults(run=_simstats)
 
     d = sub.add_parser("dataset", help="simulate every sequence of a data recipe (training/val/test splits)")
     d.add_argument("--out", required=True, help="root; sequences go to OUT/<split>/sequences/<XX>")
