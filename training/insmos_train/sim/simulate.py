@@ -175,12 +175,16 @@ class ScanRenderer:
         semantic = image.semantic.copy()
         instance = image.instance.copy()
         hit = np.isfinite(t) & (t <= prof.max_range) & (t >= prof.min_range)
+        # The vehicle's own body: those rays end on it, inside the blind zone (no return, no dust).
+        blocked = prof.blocked_mask().ravel()
+        hit &= ~blocked
 
         # A dark target at grazing incidence is seen only up to a shorter range.
         strength = image.reflectivity * (0.3 + 0.7 * image.cos_incidence)
         reach = prof.max_range * np.clip(np.sqrt(strength / WEAK_RETURN_REFERENCE), 0.1, 1.0)
         p_far = np.clip((t - 0.8 * reach) / (0.2 * reach), 0.0, 1.0)
-        p_drop = np.clip(prof.dropout + image.no_return + p_far, 0.0, 1.0)
+        no_return = image.no_return if prof.no_return_scale == 1.0 else image.no_return * prof.no_return_scale
+        p_drop = np.clip(prof.dropout + no_return + p_far, 0.0, 1.0)
         hit &= rng.random(n) >= p_drop
 
         # Mixed pixels: a beam straddling a depth edge reports a range in between (left unlabeled).
@@ -198,7 +202,7 @@ class ScanRenderer:
         semantic[far], instance[far] = UNLABELED, 0
 
         # Spurious returns on rays that saw nothing (labelled outlier).
-        empty = np.flatnonzero(~hit)
+        empty = np.flatnonzero(~hit & ~blocked)
         spurious = empty[rng.random(len(empty)) < SPURIOUS_RATE]
         t[spurious] = rng.uniform(prof.min_range, 25.0, len(spurious))
         semantic[spurious], instance[spurious] = OUTLIER, 0
@@ -206,12 +210,23 @@ class ScanRenderer:
 
         index = np.flatnonzero(hit)
         ranges = t[index] + rng.normal(0.0, prof.range_noise, len(index))
+        if prof.surface_texture > 0:
+            # Texture along the surface normal moves the range by texture / cos(incidence): far
+            # ground, seen at grazing incidence, is noisy (KITTI's ground: 0.9 cm at 10 m, 4 cm at 55 m).
+            cos = np.maximum(image.cos_incidence[index], 0.02)
+            ranges += rng.normal(0.0, prof.surface_texture, len(index)) / cos
         xyz = self.directions.reshape(-1, 3)[index] * ranges[:, None]
         beam = index // prof.columns
-        intensity = (image.reflectivity[index] * self.beam_gain[beam] * (0.25 + 0.75 * image.cos_incidence[index])
-                     * (1.0 - 0.25 * ranges / prof.max_range))
-        intensity[np.isin(index, spurious)] = rng.uniform(0.0, 0.05, np.isin(index, spurious).sum())
-        intensity = np.clip(intensity + rng.normal(0.0, 0.02, len(index)), 0.0, 1.0)
+        is_spurious = np.isin(index, spurious)
+        response = image.reflectivity[index] * self.beam_gain[beam] * (0.25 + 0.75 * image.cos_incidence[index])
+        if prof.remission is None:
+            intensity = response * (1.0 - 0.25 * ranges / prof.max_range)
+            intensity[is_spurious] = rng.uniform(0.0, 0.05, is_spurious.sum())
+            intensity = np.clip(intensity + rng.normal(0.0, 0.02, len(index)), 0.0, 1.0)
+        else:
+            vehicle = np.isin(semantic[index], (CAR, MOVING_ID[CAR]))
+            intensity = prof.remission(response, ranges, vehicle, rng)
+            intensity[is_spurious] = 0.0  # dust and rain: the weakest returns
         points = np.column_stack([xyz, intensity]).astype(np.float32)
         return points, semantic[index], instance[index]
 
