@@ -13,7 +13,8 @@ def _simulate(args) -> int:
 
     t0 = time.perf_counter()
     seq_dir = simulate.simulate_sequence(args.out, sequence=args.sequence, scans=args.scans, seed=args.seed,
-                                         sensor=args.sensor, scenario=args.scenario, progress=not args.quiet)
+                                         sensor=args.sensor, scenario=args.scenario, progress=not args.quiet,
+                                         sweep=args.sweep)
     elapsed = time.perf_counter() - t0
     print(f"wrote {args.scans} {args.sensor} scans ({args.scenario}) to {seq_dir} in {elapsed:.1f} s "
           f"({elapsed / max(args.scans, 1):.2f} s/scan)")
@@ -175,6 +176,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--seed", type=int, default=1)
     s.add_argument("--sensor", default="hdl64", choices=SENSORS)
     s.add_argument("--scenario", default="urban", choices=SCENARIOS)
+    s.add_argument("--sweep", action="store_true",
+                   help="cast each scan over its 0.1 s revolution (rolling shutter, objects and ego moving, not "
+                        "de-skewed, like KITTI's scans); per-point times in times/NNNNNN.bin (docs/SIMULATOR.md)")
     s.add_argument("--quiet", action="store_true")
     s.set_defaults(run=_simulate)
 

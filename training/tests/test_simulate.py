@@ -9,7 +9,7 @@ import pytest
 
 from insmos_train.data import kitti
 from insmos_train.data.boxes import CAR, CLASS_NAMES, points_in_boxes
-from insmos_train.sim.simulate import SCENARIOS, SENSORS, simulate_sequence
+from insmos_train.sim.simulate import SCENARIOS, SENSORS, SWEEP_SLICES, read_point_times, simulate_sequence
 
 MOVING_IDS = (252, 253, 254)
 MOVABLE_STATIC_IDS = (10, 11, 30, 31)
@@ -207,3 +207,47 @@ def test_scenarios_have_moving_and_movable_static_objects(tmp_path, scenario):
         assert set(CLASS_NAMES[k] for k in boxes["labels"]) <= set(CLASS_NAMES)
     if scenario == "highway":
         assert max(moving_cars) > 5, "a highly dynamic scene"
+
+
+def _nearest(query: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    return np.array([np.linalg.norm(reference - q, axis=1).min() for q in query])
+
+
+def test_sweep_casts_columns_over_the_revolution(tmp_path):
+    """simulate --sweep: the ego drives ~23 m/s on the highway; poles and signs seen late in the sweep
+    sit v * t closer in the sensor frame than in the scan without sweep, and moving each point with
+    the ego's motion up to its time (the per-point times file) puts them back."""
+    off = simulate_sequence(tmp_path / "off", scans=2, seed=5, sensor="vlp32", scenario="highway", progress=False)
+    on = simulate_sequence(tmp_path / "on", scans=2, seed=5, sensor="vlp32", scenario="highway", progress=False,
+                           sweep=True)
+    plain = simulate_sequence(tmp_path / "plain", scans=2, seed=5, sensor="vlp32", scenario="highway",
+                              progress=False)
+    assert not (off / "times").exists()
+    for name in ("velodyne/000000.bin", "labels/000000.label", "boxes/000000.txt"):
+        assert (off / name).read_bytes() == (plain / name).read_bytes(), "sweep off changes nothing"
+    seq_on, seq_off = kitti.Sequence(on), kitti.Sequence(off)
+    np.testing.assert_allclose(seq_on.poses, seq_off.poses)  # the scan's pose is its stamp's
+    points = seq_on.scan(0)[:, :3].astype(np.float64)
+    times = read_point_times(on / "times" / "000000.bin", len(points))
+    # Times follow the columns (counter-clockwise from behind), in 1/64 slices of the 0.1 s sweep.
+    azimuth = np.arctan2(points[:, 1], points[:, 0])
+    expected = (np.floor((azimuth + np.pi) / (2 * np.pi) * SWEEP_SLICES) + 0.5) / SWEEP_SLICES * 0.1
+    assert np.abs(times - expected).max() < 0.1 / SWEEP_SLICES + 1e-6
+    assert times.min() >= 0.0 and times.max() < 0.1
+
+    relative = np.linalg.inv(seq_on.poses[0]) @ seq_on.poses[1]
+    speed = np.linalg.norm(relative[:2, 3]) / 0.1
+    assert speed > 15.0
+    compact = np.isin(seq_on.labels(0)[0], (80, 81)) & (np.linalg.norm(points, axis=1) < 50)
+    reference = seq_off.scan(0)[np.isin(seq_off.labels(0)[0], (80, 81)), :3].astype(np.float64)
+    late = compact & (times > 0.07)
+    assert late.sum() > 30
+    shift = _nearest(points[late], reference)
+    assert np.median(shift) == pytest.approx(speed * np.median(times[late]), rel=0.15)
+    # De-skew: the pose at a point's time is linear between the scans' poses (position and yaw).
+    f = times[compact] / 0.1
+    yaw = f * np.arctan2(relative[1, 0], relative[0, 0])
+    p = points[compact]
+    moved = np.column_stack([np.cos(yaw) * p[:, 0] - np.sin(yaw) * p[:, 1],
+                             np.sin(yaw) * p[:, 0] + np.cos(yaw) * p[:, 1], p[:, 2]]) + f[:, None] * relative[:3, 3]
+    assert np.median(_nearest(moved, reference)) < 0.1

@@ -248,16 +248,24 @@ def _window_mask(o, d, t, axis, half):
 
 
 def cast_parts(image: RangeImage, parts: PartSet, directions: np.ndarray, elevations: np.ndarray,
-               max_range: float, rng: np.random.Generator) -> None:
+               max_range: float, rng: np.random.Generator, window: tuple | None = None) -> None:
     """Intersect every visible part with its block of rays and z-buffer the hits into ``image``.
 
     ``directions``: (beams, columns, 3) unit rays in the frame of ``parts`` (origin at the sensor).
+    ``window`` = (c0, c1): only the columns c0 .. c1 - 1 (a slice of a sweep); None: all.
     Random draws (porosity, foliage depth) come from ``rng`` in part order, so a scan is reproducible.
     """
     beams, columns = directions.shape[:2]
     visible, beam_lo, beam_hi, col_lo, col_count = cull(parts, elevations, columns, max_range)
+    if window is not None:
+        w0, w1 = window
+        meets = ((w0 - col_lo) % columns < col_count) | ((col_lo - w0) % columns < w1 - w0)
+        visible, beam_lo, beam_hi, col_lo, col_count = (a[meets] for a in (visible, beam_lo, beam_hi, col_lo,
+                                                                           col_count))
     for p, b0, b1, c0, nc in zip(visible, beam_lo, beam_hi, col_lo, col_count):
         cols = np.arange(c0, c0 + nc) % columns
+        if window is not None:
+            cols = cols[(cols >= w0) & (cols < w1)]
         rows = np.arange(b0, b1 + 1)
         index = (rows[:, None] * columns + cols[None, :]).ravel()
         rot = parts.rot[p]

@@ -36,6 +36,9 @@ from .world import (BICYCLIST, CAR, MOVING_ID, OUTLIER, PERSON, UNLABELED, World
 __all__ = ["simulate_sequence", "SENSORS", "SCENARIOS", "PROFILES", "SCAN_PERIOD"]
 
 SCAN_PERIOD = 0.1  # 10 Hz
+# A sweep (simulate --sweep) is cast in this many azimuth slices of the revolution, each at its own
+# time: 1.6 ms apart, 4 cm of ego travel at 25 m/s, below the range noise of a far return.
+SWEEP_SLICES = 64
 _SEMANTIC_OF_KIND = {"vehicle": CAR, PEDESTRIAN: PERSON, CYCLIST: BICYCLIST}
 _BOX_CLASS = {CAR: box_io.CAR, PERSON: box_io.PEDESTRIAN, BICYCLIST: box_io.CYCLIST}
 
@@ -49,8 +52,11 @@ WEAK_RETURN_REFERENCE = 0.3  # reflectivity x incidence at which a target is see
 
 
 def simulate_sequence(out_dir, sequence="00", scans=200, seed=1, sensor="hdl64", scenario="urban",
-                      progress=True) -> FsPath:
-    """Simulate ``scans`` scans into ``out_dir/sequences/<sequence>/``; returns that folder."""
+                      progress=True, sweep=False) -> FsPath:
+    """Simulate ``scans`` scans into ``out_dir/sequences/<sequence>/``; returns that folder.
+
+    ``sweep``: cast every scan over its 0.1 s revolution (rolling shutter, not de-skewed) and write
+    each point's time after the scan's stamp to ``times/NNNNNN.bin`` (float32 seconds)."""
     if scenario not in SCENARIO_BUILDERS:
         raise ValueError(f"unknown scenario {scenario!r}; choose one of {', '.join(SCENARIOS)}")
     if scans < 1:
@@ -69,8 +75,10 @@ def simulate_sequence(out_dir, sequence="00", scans=200, seed=1, sensor="hdl64",
               f"{len(tracks) - 1} agents, scene ready in {time.perf_counter() - started:.1f} s", file=sys.stderr)
 
     for i in range(scans):
-        scan = renderer.render(i, np.random.default_rng([seed, _SCAN, i]))
+        scan = renderer.render(i, np.random.default_rng([seed, _SCAN, i]), sweep=sweep)
         name = f"{i:06d}"
+        if sweep:
+            write_point_times(seq_dir / "times" / f"{name}.bin", scan.times)
         kitti.write_scan(seq_dir / "velodyne" / f"{name}.bin", scan.points)
         kitti.write_label(seq_dir / "labels" / f"{name}.label", scan.semantic, scan.instance)
         box_io.write_boxes(seq_dir / "boxes" / f"{name}.txt", scan.boxes, scan.box_labels,
@@ -85,10 +93,30 @@ def simulate_sequence(out_dir, sequence="00", scans=200, seed=1, sensor="hdl64",
     return seq_dir
 
 
+def sweep_bounds(columns: int) -> np.ndarray:
+    """Column bounds of the sweep's slices: slice s is columns bounds[s] .. bounds[s + 1] - 1."""
+    return np.linspace(0, columns, min(SWEEP_SLICES, columns) + 1).round().astype(np.int64)
+
+
+def write_point_times(path, times: np.ndarray) -> None:
+    """``times/NNNNNN.bin``: float32 seconds after the scan's stamp, one per point of the scan."""
+    path = FsPath(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.ascontiguousarray(times, np.float32).tofile(path)
+
+
+def read_point_times(path, points: int | None = None) -> np.ndarray:
+    times = np.fromfile(path, np.float32)
+    if points is not None and len(times) != points:
+        raise ValueError(f"{path}: {len(times)} point times for {points} points")
+    return times
+
+
 class Scan:
     def __init__(self, points, semantic, instance, boxes, box_labels, box_moving):
         self.points, self.semantic, self.instance = points, semantic, instance
         self.boxes, self.box_labels, self.box_moving = boxes, box_labels, box_moving
+        self.times = None  # per-point seconds after the scan's stamp (sweep only)
 
 
 class ScanRenderer:
@@ -134,36 +162,73 @@ class ScanRenderer:
         return [t for t in self.others if t.active[i]
                 and math.hypot(t.x[i] - sensor_xy[0], t.y[i] - sensor_xy[1]) < reach]
 
-    def render(self, i: int, rng: np.random.Generator) -> Scan:
+    def state_at(self, track, i: int, tau: float):
+        """(x, y, heading) of a track ``tau`` seconds after scan i: linear between the recorded scans
+        (from the scan before where there is no later one, along its heading where there is neither)."""
+        j, k = (i, i + 1) if i + 1 < len(track.x) and track.active[i + 1] else (i - 1, i)
+        if j < 0 or not track.active[j]:
+            h = track.heading[i]
+            return (track.x[i] + track.speed[i] * math.cos(h) * tau, track.y[i] + track.speed[i] * math.sin(h) * tau, h)
+        f = tau / SCAN_PERIOD
+        dh = (track.heading[k] - track.heading[j] + math.pi) % (2 * math.pi) - math.pi
+        return (track.x[i] + f * (track.x[k] - track.x[j]), track.y[i] + f * (track.y[k] - track.y[j]),
+                track.heading[i] + f * dh)
+
+    def render(self, i: int, rng: np.random.Generator, sweep: bool = False) -> Scan:
+        """Scan i. With ``sweep`` the columns are cast over the 0.1 s revolution (SWEEP_SLICES
+        slices, each from the ego's pose and with the objects where they are at its time), like
+        an un-deskewed real scan; the points stay in the sensor frame of their own time."""
         prof = self.profile
         pose = self.lidar_pose(i)
         rot, origin = pose[:3, :3], pose[:3, 3]
         to_sensor_rot, to_sensor_t = rot.T, -rot.T @ origin
 
         image = RangeImage(prof.beams, prof.columns)
-        world_dirs = self.directions.reshape(-1, 3) @ rot.T
-        self.world.cast_ground(image, origin, world_dirs, prof.max_range)
-
         near = np.hypot(*(self._static_xy - origin[:2]).T) < prof.max_range + self._static_reach
-        static = self.world.parts.subset(np.flatnonzero(near)).transformed(to_sensor_rot, to_sensor_t)
-
+        static_world = self.world.parts.subset(np.flatnonzero(near))
         agents = self._visible_agents(i, origin[:2])
         ground_z = self.world.ground_height(np.array([t.x[i] for t in agents]), np.array([t.y[i] for t in agents])) \
             if agents else np.zeros(0)
-        dynamic = []
-        for track, z in zip(agents, ground_z):
-            semantic = _SEMANTIC_OF_KIND[track.agent.kind]
-            local = self._agent_parts(track, i, semantic)
-            world_rot = rot_z(track.heading[i])
-            placed = local.transformed(to_sensor_rot @ world_rot,
-                                       to_sensor_rot @ np.array([track.x[i], track.y[i], z]) + to_sensor_t)
-            dynamic.append(placed)
-        parts = PartSet.concat([static] + dynamic)
-        cast_parts(image, parts, self.directions, self.elevations, prof.max_range, rng)
+        local = [self._agent_parts(track, i, _SEMANTIC_OF_KIND[track.agent.kind]) for track in agents]
 
-        points, semantic, instance = self._returns(image, rng)
+        if not sweep:
+            self._cast(image, rot, origin, static_world, agents, ground_z, local,
+                       [(t.x[i], t.y[i], t.heading[i]) for t in agents], None, rng)
+            times = None
+        else:
+            bounds = sweep_bounds(prof.columns)
+            slice_times = 0.5 * (bounds[:-1] + bounds[1:]) / prof.columns * SCAN_PERIOD
+            for (c0, c1), tau in zip(zip(bounds[:-1], bounds[1:]), slice_times):
+                x, y, h = self.state_at(self.ego, i, tau)
+                p = pose_matrix(x, y, prof.mount_height, h)
+                self._cast(image, p[:3, :3], p[:3, 3], static_world, agents, ground_z, local,
+                           [self.state_at(t, i, tau) for t in agents], (int(c0), int(c1)), rng)
+            column_slice = np.searchsorted(bounds, np.arange(prof.columns), side="right") - 1
+            times = slice_times[column_slice].astype(np.float32)
+
+        points, semantic, instance, index = self._returns(image, rng)
         boxes, labels, moving = self._boxes(i, instance, agents, ground_z, to_sensor_rot, to_sensor_t)
-        return Scan(points, semantic, instance, boxes, labels, moving)
+        scan = Scan(points, semantic, instance, boxes, labels, moving)
+        scan.times = None if times is None else times[index % prof.columns]
+        return scan
+
+    def _cast(self, image, rot, origin, static_world, agents, ground_z, local, states, window, rng):
+        """Ground, static parts and agents (at ``states``: x, y, heading) seen from the sensor pose
+        (rot, origin), into the columns ``window`` = (c0, c1) of ``image`` (None: all)."""
+        prof = self.profile
+        to_sensor_rot, to_sensor_t = rot.T, -rot.T @ origin
+        dirs = self.directions if window is None else self.directions[:, window[0]:window[1]]
+        world_dirs = dirs.reshape(-1, 3) @ rot.T
+        index = None if window is None else (np.arange(prof.beams)[:, None] * prof.columns
+                                             + np.arange(window[0], window[1])[None, :]).ravel()
+        self.world.cast_ground(image, origin, world_dirs, prof.max_range, index=index)
+        static = static_world.transformed(to_sensor_rot, to_sensor_t)
+        dynamic = []
+        for (x, y, heading), z, parts in zip(states, ground_z, local):
+            dynamic.append(parts.transformed(to_sensor_rot @ rot_z(heading),
+                                             to_sensor_rot @ np.array([x, y, z]) + to_sensor_t))
+        cast_parts(image, PartSet.concat([static] + dynamic), self.directions, self.elevations, prof.max_range, rng,
+                   window=window)
 
     # ------------------------------------------------------------ sensor effects
     def _returns(self, image: RangeImage, rng: np.random.Generator):
@@ -228,7 +293,7 @@ class ScanRenderer:
             intensity = prof.remission(response, ranges, vehicle, rng)
             intensity[is_spurious] = 0.0  # dust and rain: the weakest returns
         points = np.column_stack([xyz, intensity]).astype(np.float32)
-        return points, semantic[index], instance[index]
+        return points, semantic[index], instance[index], index
 
     # ------------------------------------------------------------ ground truth boxes
     def _boxes(self, i, instance, agents, ground_z, to_sensor_rot, to_sensor_t):

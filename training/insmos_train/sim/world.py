@@ -209,8 +209,10 @@ class World:
     def ground_height(self, x, y) -> np.ndarray:
         return np.where(self.is_raised(x, y), self.curb_height, 0.0)
 
-    def cast_ground(self, image: RangeImage, origin: np.ndarray, dirs: np.ndarray, max_range: float) -> None:
-        """Intersect all rays (flat (n, 3) world directions from ``origin``) with the ground."""
+    def cast_ground(self, image: RangeImage, origin: np.ndarray, dirs: np.ndarray, max_range: float,
+                    index: np.ndarray | None = None) -> None:
+        """Intersect rays (flat (n, 3) world directions from ``origin``) with the ground; ``index``:
+        the rays' flat indices in ``image`` (None: all of its rays, in order)."""
         h = self.curb_height
         dz = dirs[:, 2]
         down = np.flatnonzero(dz < -1e-4)
@@ -249,7 +251,7 @@ class World:
             sem[curb] = self.classify_ground(*at(b, curb))
             cos[curb] = 0.6 * np.hypot(d[curb, 0], d[curb, 1])
         hit = np.isfinite(t)
-        rows = down[hit]
+        rows = down[hit] if index is None else index[down[hit]]
         hx, hy = at(t[hit], np.flatnonzero(hit))
         reflectivity = GROUND_REFLECTIVITY[sem[hit]] * _ground_texture(hx, hy)
         image.update(rows, t[hit].astype(np.float32), sem[hit], np.uint16(0), reflectivity,
