@@ -57,7 +57,7 @@ class RangeImage:
         np.minimum.at(image, row * self.n_az + col, r)
         image = image.reshape(self.n_el, self.n_az)
         self.ring_gap = ring_spacing(image)
-        self.image = _min_filter(image, cfg.halo, max(cfg.halo, (self.ring_gap + 1) // 2))
+        self.image = min_filter(image, cfg.halo, max(cfg.halo, (self.ring_gap + 1) // 2))
 
     def _cells(self, xyz: np.ndarray):
         xyz = xyz.astype(np.float64)
@@ -70,9 +70,17 @@ class RangeImage:
 
     def seen_through(self, xyz: np.ndarray) -> np.ndarray:
         """Per point (in this scan's frame): did this scan measure clearly beyond it?"""
+        return self.evidence(xyz)[0]
+
+    def evidence(self, xyz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per point (in this scan's frame): (seen through: the nearest return around its ray is
+        clearly beyond it; seen on a surface: that return is within the margin of it, either
+        side). Neither: no return that way, or something nearer hides it."""
         r, row, col = self._cells(xyz)
         measured = self.image[row, col]
-        return np.isfinite(measured) & (measured > r + self.cfg.margin + self.cfg.margin_rel * r)
+        tolerance = self.cfg.margin + self.cfg.margin_rel * r
+        finite = np.isfinite(measured)
+        return finite & (measured > r + tolerance), finite & (np.abs(measured - r) <= tolerance)
 
 
 def ring_spacing(image: np.ndarray, filled: float = 0.05) -> int:
@@ -82,8 +90,9 @@ def ring_spacing(image: np.ndarray, filled: float = 0.05) -> int:
     return int(np.median(np.diff(rows))) if len(rows) >= 2 else 1
 
 
-def _min_filter(image: np.ndarray, halo_az: int, halo_el: int) -> np.ndarray:
-    """Minimum over (2 halo_el + 1) x (2 halo_az + 1) cells; azimuth wraps around, elevation not."""
+def min_filter(image: np.ndarray, halo_az: int, halo_el: int) -> np.ndarray:
+    """Minimum over (2 halo_el + 1) x (2 halo_az + 1) cells; axis 1 (azimuth) wraps around, axis 0
+    (elevation) not."""
     out = image.copy()
     for dc in range(-halo_az, halo_az + 1):  # azimuth first, then elevation over that minimum
         if dc:

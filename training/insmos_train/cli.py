@@ -47,11 +47,30 @@ def _baseline(args) -> int:
     return 0
 
 
+def _autolabel(args) -> int:
+    from .autolabel import AutolabelConfig, autolabel_sequence, format_summary
+
+    values = {}
+    for item in args.set:
+        if "=" not in item:
+            raise ValueError(f"--set {item!r} is not key=value")
+        key, raw = item.split("=", 1)
+        values[key] = json.loads(raw)
+    t0 = time.perf_counter()
+    summary = autolabel_sequence(args.sequence, args.out, AutolabelConfig().with_values(**values), progress=not args.quiet)
+    elapsed = time.perf_counter() - t0
+    print(f"autolabel: {format_summary(summary)} -> {args.out} in {elapsed:.1f} s "
+          f"({elapsed / max(summary['scans'], 1):.2f} s/scan)")
+    return 0
+
+
 def _fit(args) -> int:
     from .config import load_config
     from .fit import fit
 
     cfg = load_config(args.config, args.set)
+    if args.min_label_confidence is not None:
+        cfg["train"]["min_label_confidence"] = args.min_label_confidence
     if args.threads:
         import torch
         torch.set_num_threads(args.threads)
@@ -175,6 +194,16 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--quiet", action="store_true")
     b.set_defaults(run=_baseline)
 
+    a = sub.add_parser("autolabel", help="offline moving labels, boxes and per-point confidence of an unlabelled "
+                                         "sequence (scans + poses) from past and future scans (docs/TRAINING.md, Autolabel)")
+    a.add_argument("sequence", help="sequence folder (velodyne/, poses.txt[, calib.txt, times.txt])")
+    a.add_argument("--out", required=True, help="output sequence folder: labels/, boxes/, confidence/, a link to "
+                                                "the scans, poses; fit --train and evaluate --predictions read it")
+    a.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="parameters of insmos_train.autolabel.AutolabelConfig, e.g. window=5 free_space.margin=0.4")
+    a.add_argument("--quiet", action="store_true")
+    a.set_defaults(run=_autolabel)
+
     f = sub.add_parser("fit", help="train a model")
     f.add_argument("--config", default="lite", help="config name in training/configs or a .json path")
     f.add_argument("--train", nargs="+", required=True, help="dataset roots or sequence folders")
@@ -186,6 +215,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--max-steps", type=int, default=None, help="stop after this many optimizer steps")
     f.add_argument("--init", default=None, metavar="CKPT",
                    help="start from this checkpoint's tensors where names and shapes match (fine-tuning)")
+    f.add_argument("--min-label-confidence", type=float, default=None, metavar="C",
+                   help="ignore in the loss the points whose confidence/NNNNNN.bin (train.py autolabel) is below C "
+                        "(the config's train.min_label_confidence)")
     f.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     f.add_argument("--quiet", action="store_true")
     f.set_defaults(run=_fit)

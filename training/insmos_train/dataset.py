@@ -32,6 +32,10 @@ class WindowDataset(torch.utils.data.Dataset):
         win = cfg["window"]
         self.n_scans, self.delta_t, self.max_range = win["n_scans"], win["delta_t"], win["max_range"]
         self.voxel_size = cfg["motion_net"]["voxel_size"]
+        # train.min_label_confidence: points whose confidence/NNNNNN.bin value is below it are
+        # ignored in the loss (sequences without confidence files count in full); configs saved
+        # before the key existed had no such files to read
+        self.min_confidence = float(cfg["train"].get("min_label_confidence", 0.0))
         self.point_range = cfg["detector"]["point_range"]
         self.sequences, self.items = [], []
         dirs = [d for root in ([roots] if isinstance(roots, (str, bytes)) or hasattr(roots, "__fspath__") else roots)
@@ -59,7 +63,11 @@ class WindowDataset(torch.utils.data.Dataset):
             points = seq.scan(idx)
             mask = valid_mask(points, self.max_range)
             if j == 0:
-                mos = seq.mos_labels(i)[mask] if seq.has_labels(i) else np.zeros(int(mask.sum()), np.int64)
+                mos = seq.mos_labels(i) if seq.has_labels(i) else np.zeros(len(points), np.int64)
+                if self.min_confidence > 0 and seq.has_confidence(i):
+                    # uncertain automatic labels count as unlabeled: loss weight 0 (losses.py)
+                    mos = np.where(seq.confidence(i, len(points)) < self.min_confidence, MOS_UNLABELED, mos)
+                mos = mos[mask]
             frames.append((j, align(points[mask], seq.pose(idx), current_pose)))
         boxes = seq.boxes(i) if seq.has_labels(i) or seq.has_boxes(i) else empty_boxes()
         return frames, mos, boxes

@@ -193,6 +193,18 @@ class Sequence:
     def mos_labels(self, i: int) -> np.ndarray:
         return mos_class(self.labels(i)[0])
 
+    def has_confidence(self, i: int) -> bool:
+        return (self.dir / "confidence" / f"{self.frames[i]}.bin").exists()
+
+    def confidence(self, i: int, n_points: int) -> np.ndarray:
+        """Per-point label confidence (float32, 0..1) of ``confidence/NNNNNN.bin`` (``train.py
+        autolabel`` writes it), checked against the scan's ``n_points``."""
+        path = self.dir / "confidence" / f"{self.frames[i]}.bin"
+        conf = np.fromfile(path, dtype=np.float32)
+        if len(conf) != n_points:
+            raise ValueError(f"{path}: {len(conf)} confidences for the {n_points} points of scan {self.frames[i]}")
+        return conf
+
     @property
     def poses(self) -> np.ndarray:
         if self._poses is None:
