@@ -79,7 +79,7 @@ class AutolabelConfig:
     ground_height: float = 0.25  # m: points lower above it are ground
     voxel: float = 0.3           # m: BEV size of the cells of the connected components ...
     voxel_z: float = 1.0         # ... and their height (bridges the ring gaps of sparse sensors)
-    min_seed_points: int = 5     # evident points of a candidate
+    min_seed_points: int = 3     # evident points of a candidate
     max_object_length: float = 8.0  # m: longer or ...
     max_object_width: float = 2.8   # ... wider components (objects touching walls, hedges, cars) are cut
     max_static_share: float = 0.5  # ... and so are those with more static points (never seen through,
@@ -88,9 +88,9 @@ class AutolabelConfig:
     track_gate: float = 2.0      # m: from the predicted centroid
     max_gap: int = 2             # scans a track may miss
     min_track_scans: int = 3
-    min_track_share: float = 0.2
-    min_travel: float = 1.0      # m: centroid travel over the track
-    min_speed: float = 0.5       # m/s: over the track, and over speed_window s each side of a scan
+    min_track_share: float = 0.1
+    min_travel: float = 0.5      # m: centroid travel over the track
+    min_speed: float = 0.3       # m/s: over the track, and over speed_window s each side of a scan
     speed_window: float = 0.3    # s
     box_floor: float = 0.1       # m above the ground: lower points in a moving box stay static
     box_margin: float = 0.1      # m: a moving box takes the points this far outside it too
