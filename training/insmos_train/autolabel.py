@@ -14,21 +14,27 @@ through the part it is about to leave (the back of a car driving away). Then, pe
    ``ratio >= min_ratio``.
 2. **Ground** (height above the lowest return of the surrounding ``ground_cell`` cells, in the
    sensor frame) is never evident and never clustered: grazing rays see through it.
-3. **Candidates.** The non-ground points are split into connected components of ``voxel`` cells
-   (26-neighbourhood). The evident points are linked the same way; each linked group of at least
-   ``min_seed_points`` takes its whole component when that component is object-sized (BEV extent up
-   to ``max_object_size``), else (a car touching a hedge) the component's points inside the group's
-   box grown by ``grow``. A candidate's *share* is its share of evident points.
+3. **Candidates.** The non-ground points are split into connected components of ``voxel`` x
+   ``voxel`` x ``voxel_z`` cells (26-neighbourhood). The evident points are linked the same way;
+   each linked group of at least ``min_seed_points`` takes its whole component, unless that
+   component is longer than ``max_object_length``, wider than ``max_object_width`` or more than
+   ``max_static_share`` clearly static (never seen through, a surface for ``min_static_surface``
+   scans): then (a cyclist passing a parked car, a car touching a hedge) only its points within
+   ``grow`` of the group. A candidate's *share* is its share of evident points. Candidates centred
+   within ``ego_radius`` of the sensor are dropped: on real scans, returns of the ego vehicle
+   (and of the air around it) travel with it and look like a mover.
 4. **Tracks.** Candidates are chained across scans by nearest centroid in the odometry frame (the
    poses compensate the ego motion), predicted with the track's velocity, within ``track_gate``
    metres, across gaps of up to ``max_gap`` scans. A track is *moving* when it has at least
    ``min_track_scans`` candidates, a mean share of at least ``min_track_share`` and its centroid
    travels at least ``min_travel`` m at ``min_speed`` m/s or more (static pockets on bushes and
-   poles come and go in place).
-5. **Labels and boxes.** Each candidate of a moving track gets an oriented box (heading from the
-   track's velocity, tight extents; class guessed from the track's size) and every point inside it
-   at least ``box_floor`` above the ground is moving, with the class's moving id (252 car, 253
-   cyclist, 254 person) and the track number as instance id.
+   poles come and go in place); each of its candidates counts only where the track's speed over
+   ``speed_window`` s each side is ``min_speed`` or more (a car waiting at a light is static there).
+5. **Labels and boxes.** Each moving candidate gets an oriented box (heading from the track's
+   travel, tight extents, down to the lowest points within ``floor_search`` of it; class guessed
+   from the track's size) and every point inside it (``box_margin`` larger) at least ``box_floor``
+   above that floor is moving, with the class's moving id (252 car, 253 cyclist, 254 person) and
+   the track number as instance id.
 
 Output (``DIR`` is itself a sequence folder that ``fit --train DIR`` and ``evaluate --predictions
 DIR`` read): ``labels/NNNNNN.label`` (9 static, 252-254 moving, 0 for points out of range),
@@ -92,6 +98,8 @@ class AutolabelConfig:
     min_travel: float = 0.5      # m: centroid travel over the track
     min_speed: float = 0.3       # m/s: over the track, and over speed_window s each side of a scan
     speed_window: float = 0.3    # s
+    ego_radius: float = 3.0      # m: candidates centred this near the sensor (BEV) are returns of the
+                                 # ego vehicle or the air around it that travel with it (real scans)
     box_floor: float = 0.1       # m above the ground: lower points in a moving box stay static
     box_margin: float = 0.1      # m: a moving box takes the points this far outside it too
     floor_search: float = 0.5    # m around a box where its ground is looked for
@@ -351,6 +359,8 @@ def scan_candidates(t: int, xyz: np.ndarray, ground: np.ndarray, evidence: ScanE
         elif comp in taken:  # two seed groups of one object: one candidate
             continue
         taken.add(comp)
+        if np.linalg.norm(xyz[members, :2].mean(axis=0)) < cfg.ego_radius:
+            continue
         world = xyz[members] @ pose[:3, :3].T + pose[:3, 3]
         out.append(Candidate(t, members, world.mean(axis=0), float(evident[members].mean())))
     return out
