@@ -20,9 +20,10 @@ through the part it is about to leave (the back of a car driving away). Then, pe
    component is longer than ``max_object_length``, wider than ``max_object_width`` or more than
    ``max_static_share`` clearly static (never seen through, a surface for ``min_static_surface``
    scans): then (a cyclist passing a parked car, a car touching a hedge) only its points within
-   ``grow`` of the group. A candidate's *share* is its share of evident points. Candidates centred
-   within ``ego_radius`` of the sensor are dropped: on real scans, returns of the ego vehicle
-   (and of the air around it) travel with it and look like a mover.
+   ``grow`` of the group. A candidate's *share* is its share of evident points. Candidates of
+   fewer than ``ego_max_points`` centred within ``ego_radius`` of the sensor are dropped: on real
+   scans, returns of the ego vehicle (and of the air around it) travel with it and look like a
+   mover (a car passing close by has far more points).
 4. **Tracks.** Candidates are chained across scans by nearest centroid in the odometry frame (the
    poses compensate the ego motion), predicted with the track's velocity, within ``track_gate``
    metres, across gaps of up to ``max_gap`` scans. A track is *moving* when it has at least
@@ -98,8 +99,8 @@ class AutolabelConfig:
     min_travel: float = 0.5      # m: centroid travel over the track
     min_speed: float = 0.3       # m/s: over the track, and over speed_window s each side of a scan
     speed_window: float = 0.3    # s
-    ego_radius: float = 3.0      # m: candidates centred this near the sensor (BEV) are returns of the
-                                 # ego vehicle or the air around it that travel with it (real scans)
+    ego_radius: float = 3.0      # m: small candidates centred this near the sensor (BEV) are returns of
+    ego_max_points: int = 50     # the ego vehicle or the air around it that travel with it (real scans)
     box_floor: float = 0.1       # m above the ground: lower points in a moving box stay static
     box_margin: float = 0.1      # m: a moving box takes the points this far outside it too
     floor_search: float = 0.5    # m around a box where its ground is looked for
@@ -359,7 +360,7 @@ def scan_candidates(t: int, xyz: np.ndarray, ground: np.ndarray, evidence: ScanE
         elif comp in taken:  # two seed groups of one object: one candidate
             continue
         taken.add(comp)
-        if np.linalg.norm(xyz[members, :2].mean(axis=0)) < cfg.ego_radius:
+        if len(members) < cfg.ego_max_points and np.linalg.norm(xyz[members, :2].mean(axis=0)) < cfg.ego_radius:
             continue
         world = xyz[members] @ pose[:3, :3].T + pose[:3, 3]
         out.append(Candidate(t, members, world.mean(axis=0), float(evident[members].mean())))
