@@ -214,7 +214,7 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     f.add_argument("--max-steps", type=int, default=None, help="stop after this many optimizer steps")
     f.add_argument("--init", default=None, metavar="CKPT",
-                   help="start from this checkpoint's tensors where names and shapes match (fine-tuning)")
+                   help="start from this checkpoint's (.pt) or exported model's (.json) tensors where names and shapes match (fine-tuning)")
     f.add_argument("--min-label-confidence", type=float, default=None, metavar="C",
                    help="ignore in the loss the points whose confidence/NNNNNN.bin (train.py autolabel) is below C "
                         "(the config's train.min_label_confidence)")

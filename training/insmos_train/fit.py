@@ -20,7 +20,7 @@ import torch.distributed as dist
 from tqdm import tqdm
 
 from .dataset import WindowDataset
-from .export import _unwrap, load_checkpoint, save_checkpoint
+from .export import _unwrap, load_any, load_checkpoint, save_checkpoint
 from .losses import total_loss
 from .metrics import MovingIoU
 from .network import InsMOS, count_parameters, moving_label
@@ -115,14 +115,17 @@ def validate(model, loader, ctx: Distributed, progress: bool) -> dict:
 
 
 def warm_start(model: torch.nn.Module, checkpoint) -> tuple[int, int]:
-    """Copies into ``model`` every tensor of ``checkpoint`` whose name and shape match; the rest
+    """Copies into ``model`` every tensor of ``checkpoint`` (.pt, or an exported .json) whose name
+    and shape match; the rest
     keeps its fresh initialisation. Returns (tensors copied, tensors of the model).
 
     This lets variants of one architecture (the ablations: fewer instance layers, no detector,
     another window) start from one trained model, so that a short, equal fine-tuning budget
     compares the variants instead of their luck in the first steps.
     """
-    source = load_checkpoint(checkpoint, map_location="cpu")["model"]
+    # an exported model (.json + .safetensors, e.g. models/default.json) or a checkpoint (.pt)
+    source = (load_any(checkpoint).state_dict() if Path(checkpoint).suffix == ".json"
+              else load_checkpoint(checkpoint, map_location="cpu")["model"])
     target = model.state_dict()
     matched = {k: v for k, v in source.items() if k in target and target[k].shape == v.shape}
     target.update(matched)

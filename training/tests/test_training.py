@@ -76,3 +76,22 @@ def test_ddp_two_processes_on_cpu(tmp_path, sim_vlp16):
     assert run.returncode == 0, run.stdout + run.stderr
     assert "2 process(es)" in run.stdout
     assert (tmp_path / "ddp" / "best.pt").exists()
+
+
+def test_warm_start_from_an_exported_model(tmp_path, tiny_cfg):
+    """fit --init models/default.json: an exported .json (+ .safetensors) starts a fine-tune."""
+    import torch
+
+    from insmos_train.export import export_model
+    from insmos_train.fit import warm_start
+    from insmos_train.network import InsMOS
+
+    torch.manual_seed(3)
+    source = InsMOS(tiny_cfg).eval()
+    json_path, _ = export_model(source, tmp_path / "m.json", {})
+    torch.manual_seed(4)
+    target = InsMOS(tiny_cfg)
+    copied, total = warm_start(target, json_path)
+    assert copied == total
+    for name, tensor in source.state_dict().items():
+        assert torch.equal(target.state_dict()[name], tensor), name
