@@ -115,7 +115,8 @@ def validate(model, loader, ctx: Distributed, progress: bool) -> dict:
 
 
 def warm_start(model: torch.nn.Module, checkpoint) -> tuple[int, int]:
-    """Copies into ``model`` every tensor of ``checkpoint`` whose name and shape match; the rest
+    """Copies into ``model`` every tensor of ``checkpoint`` (.pt, or an exported .json) whose name
+    and shape match; the rest
     keeps its fresh initialisation. Returns (tensors copied, tensors of the model).
 
     This lets variants of one architecture (the ablations: fewer instance layers, no detector,
