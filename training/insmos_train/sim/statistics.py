@@ -404,12 +404,7 @@ def comparison_figure(path, columns: list[tuple[str, dict]]) -> Path:
         if key == "return_rate_by_elevation":
             ax.set_xlim(-26, 4)
     axes[0, 0].legend(fontsize=7)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def write_comparison(out_dir, columns: list[tuple[str, dict]]) -> dict:
@@ -495,6 +490,12 @@ def shadow_figure(path, columns: list[tuple[str, np.ndarray]]) -> Path:
     ax.set_xlim(-180, 180)
     ax.tick_params(labelsize=7)
     ax.legend(fontsize=7)
+    return _save(fig, path)
+
+
+def _save(fig, path) -> Path:
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
