@@ -19,6 +19,7 @@
 #include <stdexcept>
 #include <string>
 
+#include "batch_norm_fold.hpp"
 #include "insmos/nn/kernel_isa.hpp"
 #include "simd_kernels.hpp"
 
@@ -29,25 +30,6 @@ namespace {
 void check_bias(const std::vector<float>& bias, int c_out) {
   if (!bias.empty() && bias.size() != static_cast<size_t>(c_out))
     throw std::invalid_argument("bias has " + std::to_string(bias.size()) + " values, expected " + std::to_string(c_out));
-}
-
-void fold(std::vector<float>& weight, std::vector<float>& bias, int c_out, int64_t per_out_stride_outer,
-          int64_t inner, bool out_major, const std::vector<float>& gamma, const std::vector<float>& beta,
-          const std::vector<float>& mean, const std::vector<float>& var, float eps) {
-  const size_t C = static_cast<size_t>(c_out);
-  if (gamma.size() != C || beta.size() != C || mean.size() != C || var.size() != C)
-    throw std::invalid_argument("fold_batch_norm: BatchNorm parameters must have c_out values");
-  if (bias.empty()) bias.assign(C, 0.0f);
-  for (size_t c = 0; c < C; ++c) {
-    const float scale = gamma[c] / std::sqrt(var[c] + eps);
-    if (out_major) {  // [c_out][rest]
-      for (int64_t i = 0; i < inner; ++i) weight[c * inner + i] *= scale;
-    } else {  // [c_in][c_out][k]: outer = c_in
-      for (int64_t o = 0; o < per_out_stride_outer; ++o)
-        for (int64_t i = 0; i < inner; ++i) weight[(o * C + c) * inner + i] *= scale;
-    }
-    bias[c] = (bias[c] - mean[c]) * scale + beta[c];
-  }
 }
 
 }  // namespace
@@ -75,7 +57,7 @@ void Conv2dWeight::repack() {
 
 void Conv2dWeight::fold_batch_norm(const std::vector<float>& gamma, const std::vector<float>& beta,
                                    const std::vector<float>& mean, const std::vector<float>& var, float eps) {
-  fold(weight, bias, c_out, 0, static_cast<int64_t>(c_in) * kh * kw, true, gamma, beta, mean, var, eps);
+  detail::fold_batch_norm(weight, bias, c_out, 1, static_cast<int64_t>(c_in) * kh * kw, gamma, beta, mean, var, eps);
   repack();
 }
 
@@ -102,7 +84,7 @@ void ConvTranspose2dWeight::repack() {
 
 void ConvTranspose2dWeight::fold_batch_norm(const std::vector<float>& gamma, const std::vector<float>& beta,
                                             const std::vector<float>& mean, const std::vector<float>& var, float eps) {
-  fold(weight, bias, c_out, c_in, static_cast<int64_t>(kh) * kw, false, gamma, beta, mean, var, eps);
+  detail::fold_batch_norm(weight, bias, c_out, c_in, static_cast<int64_t>(kh) * kw, gamma, beta, mean, var, eps);
   repack();
 }
 

@@ -25,6 +25,7 @@
 #include <stdexcept>
 #include <string>
 
+#include "batch_norm_fold.hpp"
 #include "insmos/nn/kernel_isa.hpp"
 #include "simd_kernels.hpp"
 
@@ -88,15 +89,7 @@ ConvWeight::ConvWeight(int volume_, int c_in_, int c_out_, std::vector<float> we
 
 void ConvWeight::fold_batch_norm(const std::vector<float>& gamma, const std::vector<float>& beta,
                                  const std::vector<float>& mean, const std::vector<float>& var, float eps) {
-  const size_t C = static_cast<size_t>(c_out);
-  if (gamma.size() != C || beta.size() != C || mean.size() != C || var.size() != C)
-    throw std::invalid_argument("fold_batch_norm: BatchNorm parameters must have c_out values");
-  if (bias.empty()) bias.assign(C, 0.0f);
-  for (size_t c = 0; c < C; ++c) {
-    const float scale = gamma[c] / std::sqrt(var[c] + eps);
-    for (size_t r = 0; r < static_cast<size_t>(volume) * c_in; ++r) weight[r * C + c] *= scale;
-    bias[c] = (bias[c] - mean[c]) * scale + beta[c];
-  }
+  detail::fold_batch_norm(weight, bias, c_out, static_cast<int64_t>(volume) * c_in, 1, gamma, beta, mean, var, eps);
 }
 
 // ---------------------------------------------------------------- the tile kernels
