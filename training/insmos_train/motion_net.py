@@ -28,12 +28,13 @@ INPUT_FEATURE = 0.5
 class BasicBlock(nn.Module):
     """relu(conv2(relu(conv1(x))) + shortcut(x)); the shortcut is a 1x1 conv + BN when widths differ."""
 
-    def __init__(self, c_in: int, c_out: int, kernel, ndim: int, eps: float):
+    def __init__(self, c_in: int, c_out: int, kernel, ndim: int, eps: float, causal: bool = False):
         super().__init__()
-        self.conv1 = ConvBNReLU(c_in, c_out, kernel, ndim, eps=eps)
-        self.conv2 = ConvBNReLU(c_out, c_out, kernel, ndim, relu=False, eps=eps)
+        pad = kernel_pad(kernel, causal)
+        self.conv1 = ConvBNReLU(c_in, c_out, kernel, ndim, pad=pad, eps=eps)
+        self.conv2 = ConvBNReLU(c_out, c_out, kernel, ndim, pad=pad, relu=False, eps=eps)
         self.shortcut = ConvBNReLU(c_in, c_out, 1, ndim, relu=False, eps=eps) if c_in != c_out else None
-        self.reach = temporal_reach(kernel)
+        self.reach = temporal_reach(kernel, causal)
 
     def forward(self, x: SparseTensor, depth: int | None = None) -> SparseTensor:
         """The outputs on x's sites with t >= -depth (all of them when depth is None)."""
@@ -49,10 +50,10 @@ class BasicBlock(nn.Module):
 class Down(nn.Module):
     """Stride-2 k2 conv (width kept) + BN + ReLU, then a BasicBlock to the next width."""
 
-    def __init__(self, c_in: int, c_out: int, block_kernel):
+    def __init__(self, c_in: int, c_out: int, block_kernel, causal: bool = False):
         super().__init__()
         self.conv = ConvBNReLU(c_in, c_in, DOWN_KERNEL, NDIM, mode="strided", stride=DOWN_STRIDE, eps=BN_EPS)
-        self.block = BasicBlock(c_in, c_out, block_kernel, NDIM, BN_EPS)
+        self.block = BasicBlock(c_in, c_out, block_kernel, NDIM, BN_EPS, causal)
 
     def forward(self, x: SparseTensor, depth: int | None = None) -> SparseTensor:
         # The k_t = 1 strided conv keeps each site's time, so it needs x only where the block does.
@@ -63,10 +64,10 @@ class Down(nn.Module):
 class Up(nn.Module):
     """Transposed k2 conv onto the skip's sites + BN + ReLU, concat the skip, BasicBlock."""
 
-    def __init__(self, c_in: int, c_skip: int, c_out: int, block_kernel):
+    def __init__(self, c_in: int, c_skip: int, c_out: int, block_kernel, causal: bool = False):
         super().__init__()
         self.conv = ConvBNReLU(c_in, c_out, DOWN_KERNEL, NDIM, mode="transposed", eps=BN_EPS)
-        self.block = BasicBlock(c_out + c_skip, c_out, block_kernel, NDIM, BN_EPS)
+        self.block = BasicBlock(c_out + c_skip, c_out, block_kernel, NDIM, BN_EPS, causal)
 
     def forward(self, x: SparseTensor, skip: SparseTensor, depth: int | None = None) -> SparseTensor:
         t_in = None if depth is None else -(depth + 2 * self.block.reach)
@@ -80,16 +81,17 @@ class MotionNet(nn.Module):
         enc, dec = list(cfg["enc_widths"]), list(cfg["dec_widths"])
         if len(enc) != 4 or len(dec) != 3:
             raise ValueError("motion_net needs 4 encoder widths (stem, b1, b2, b3) and 3 decoder widths (u2, u1, u0)")
-        block_kernel = tuple(cfg["block_kernel"])
-        self.stem = ConvBNReLU(1, enc[0], tuple(cfg["stem_kernel"]), NDIM, eps=BN_EPS)
-        self.down = nn.ModuleList(Down(enc[i], enc[i + 1], block_kernel) for i in range(3))
+        block_kernel, stem_kernel = tuple(cfg["block_kernel"]), tuple(cfg["stem_kernel"])
+        causal = is_causal(cfg)
+        self.stem = ConvBNReLU(1, enc[0], stem_kernel, NDIM, pad=kernel_pad(stem_kernel, causal), eps=BN_EPS)
+        self.down = nn.ModuleList(Down(enc[i], enc[i + 1], block_kernel, causal) for i in range(3))
         ups, c_in = [], enc[3]
         for c_skip, c_out in zip(reversed(enc[:3]), dec):
-            ups.append(Up(c_in, c_skip, c_out, block_kernel))
+            ups.append(Up(c_in, c_skip, c_out, block_kernel, causal))
             c_in = c_out
         self.up = nn.ModuleList(ups)
         self.out = SparseLinear(dec[-1], 3)
-        self.stem_reach = temporal_reach(tuple(cfg["stem_kernel"]))
+        self.stem_reach = temporal_reach(stem_kernel, causal)
 
     def forward(self, x: SparseTensor, depth: int | None = None) -> SparseTensor:
         """Logits on x's sites with t >= -depth (every site when depth is None): depth 0 gives
@@ -105,9 +107,44 @@ class MotionNet(nn.Module):
         return self.out(y)
 
 
-def temporal_reach(kernel) -> int:
-    """How many scans before (and after) a site a submanifold conv of this kernel reads."""
-    return (int(kernel[3]) - 1) // 2
+def is_causal(motion_cfg: dict) -> bool:
+    """``motion_net.causal``: every temporal kernel reads the current and earlier scans only."""
+    return bool(motion_cfg.get("causal", False))
+
+
+def kernel_pad(kernel, causal: bool) -> tuple[int, ...]:
+    """Pads of a MotionNet submanifold kernel: centred in x, y, z; in t centred, or, causal,
+    k_t - 1, so that its taps reach t - (k_t - 1) .. t (a conv reads in[o + tap], sparse.py)."""
+    size = [int(k) for k in kernel]
+    if not causal and size[3] % 2 == 0:
+        raise ValueError(f"motion_net kernel {size}: an even temporal size needs motion_net.causal")
+    pad = [(k - 1) // 2 for k in size]
+    if causal:
+        pad[3] = size[3] - 1
+    return tuple(pad)
+
+
+def temporal_reach(kernel, causal: bool = False) -> int:
+    """How many scans before a site a submanifold conv of this kernel reads (its t pad); a centred
+    kernel reads as many after it, a causal one none."""
+    return kernel_pad(kernel, causal)[3]
+
+
+def past_reach(motion_cfg: dict) -> int:
+    """How many scans before the current one the current scan's logits can depend on: the window
+    needs n_scans >= past_reach + 1 for a causal MotionNet to be computable scan by scan (its
+    logits are then those of a stream of every earlier scan, docs/DESIGN.md "Streaming")."""
+    causal = is_causal(motion_cfg)
+    plan = plan_depths(0, temporal_reach(tuple(motion_cfg["block_kernel"]), causal))
+    return plan["level"][0] + temporal_reach(tuple(motion_cfg["stem_kernel"]), causal)
+
+
+def check_window(cfg: dict) -> None:
+    """A causal MotionNet must see every scan its current logits depend on (past_reach)."""
+    motion = cfg["motion_net"]
+    if is_causal(motion) and int(cfg["window"]["n_scans"]) < past_reach(motion) + 1:
+        raise ValueError(f"a causal motion_net reaches {past_reach(motion)} scans back: window.n_scans must be "
+                         f">= {past_reach(motion) + 1} (it is {cfg['window']['n_scans']})")
 
 
 def _t_min(depth: int | None) -> int | None:

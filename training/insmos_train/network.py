@@ -23,13 +23,14 @@ from torch import nn
 from .decision import argmax_moving
 from .detector import Detector, empty_detections
 from .fusion import Fusion
-from .motion_net import MotionNet, window_tensor
+from .motion_net import MotionNet, check_window, window_tensor
 
 
 class InsMOS(nn.Module):
     def __init__(self, cfg: dict):
         super().__init__()
         self.cfg = cfg
+        check_window(cfg)
         self.motion_net = MotionNet(cfg["motion_net"])
         det_cfg = cfg["detector"]
         self.detector = Detector(det_cfg) if det_cfg["enabled"] else None

@@ -53,6 +53,33 @@ def stack_window(frames: list[tuple[int, np.ndarray]]):
     return points, t
 
 
+def odometry_cells(points: np.ndarray, pose: np.ndarray, voxel_size: float) -> np.ndarray:
+    """(N, 3) int64 cells of a scan's points in the odometry frame (``motion_net.frame =
+    "odometry"``): x_o = R p + T per axis as ``R[d, 0] * x + R[d, 1] * y + R[d, 2] * z + T[d]``,
+    summed left to right in float64 from the float32 point, then floor(x_o / voxel_size) in
+    float64. A past scan's cells are then the same in every window it belongs to."""
+    xyz = points[:, :3].astype(np.float64)
+    pose = np.asarray(pose, np.float64)
+    cells = np.empty((len(xyz), 3), np.int64)
+    for d in range(3):
+        x_o = xyz[:, 0] * pose[d, 0] + xyz[:, 1] * pose[d, 1] + xyz[:, 2] * pose[d, 2] + pose[d, 3]
+        cells[:, d] = np.floor(x_o / float(voxel_size)).astype(np.int64)
+    return cells
+
+
+# Odometry-frame cells are stored relative to an anchor cell near the current scan, to keep them
+# small. The anchor is a multiple of MotionNet's coarsest stride (three stride-2 levels: 8 cells),
+# so shifting by it shifts every level's sites by whole cells and changes no feature: any such
+# anchor gives the same logits (the C++ core keeps one anchor for a whole stream).
+ODOMETRY_ANCHOR_STEP = 8
+
+
+def odometry_anchor(pose: np.ndarray, voxel_size: float) -> np.ndarray:
+    """(3,) int64: the multiple of ODOMETRY_ANCHOR_STEP cells at or below the sensor's cell."""
+    origin = np.floor(np.asarray(pose, np.float64)[:3, 3] / float(voxel_size)).astype(np.int64)
+    return np.floor_divide(origin, ODOMETRY_ANCHOR_STEP) * ODOMETRY_ANCHOR_STEP
+
+
 def quantize_4d(points: np.ndarray, t: np.ndarray, voxel_size: float) -> np.ndarray:
     """(M, 4) int64 [floor(x / s), floor(y / s), floor(z / s), t], the division in float32."""
     cells = np.floor(points[:, :3] / np.float32(voxel_size)).astype(np.int64)
