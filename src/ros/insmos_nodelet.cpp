@@ -120,7 +120,7 @@ void InsMOSNodelet::load_model() {
   const std::string& path = settings_.segmenter.model_path;
   try {
     segmenter_ = std::make_unique<Segmenter>(settings_.segmenter);  // the ~thresholds over the model's
-    refinement_in_use_ = segmenter_->refinement();
+    live_in_use_ = ros1::LiveSettings{segmenter_->refinement(), segmenter_->min_box_score()};
   } catch (const std::exception& e) {
     throw std::runtime_error("cannot load the model ~model = '" + path + "': " + e.what());
   }
@@ -137,7 +137,7 @@ void InsMOSNodelet::start_reconfigure() {
   // in effect, which may be the model's, before the first callback.
   reconfigure_ = std::make_unique<dynamic_reconfigure::Server<InsMOSConfig>>(reconfigure_mutex_,
                                                                              getPrivateNodeHandle());
-  InsMOSConfig current = ros1::to_reconfigure(segmenter_->refinement());
+  InsMOSConfig current = ros1::to_reconfigure(live_in_use_);
   reconfigure_->updateConfig(current);
   reconfigure_->setCallback(
       [this](InsMOSConfig& config, std::uint32_t level) { on_reconfigure(config, level); });
@@ -197,9 +197,9 @@ void InsMOSNodelet::report(diagnostic_updater::DiagnosticStatusWrapper& status) 
   status.add("decision", describe(segmenter_->model_info().decision));
   status.add("refine", settings_.segmenter.refine);
   status.add("deskew", settings_.node.deskew);
-  status.add("min_box_score Car Pedestrian Cyclist", ros1::min_box_score_text(segmenter_->min_box_score()));
-  std::lock_guard<std::mutex> lock(refinement_mutex_);
-  for (const auto& [key, value] : ros1::refinement_diagnostics(refinement_in_use_)) status.add(key, value);
+  std::lock_guard<std::mutex> lock(live_mutex_);
+  status.add("min_box_score Car Pedestrian Cyclist", ros1::min_box_score_text(live_in_use_.min_box_score));
+  for (const auto& [key, value] : ros1::refinement_diagnostics(live_in_use_.refinement)) status.add(key, value);
 }
 
 // ---------------------------------------------------------------- callback queue
@@ -317,15 +317,15 @@ void InsMOSNodelet::on_reconfigure(InsMOSConfig& config, std::uint32_t level) {
 }
 
 void InsMOSNodelet::reconfigure(const InsMOSConfig& config, std::uint32_t /*level*/) {
-  RefinementConfig refinement;
+  ros1::LiveSettings live;
   try {
-    refinement = ros1::from_reconfigure(config);  // the .cfg ranges already clamp; this keeps one rule
+    live = ros1::from_reconfigure(config);  // the .cfg ranges already clamp; this keeps one rule
   } catch (const std::invalid_argument& e) {
-    NODELET_ERROR("dynamic_reconfigure: %s; keeping the current thresholds", e.what());
+    NODELET_ERROR("dynamic_reconfigure: %s; keeping the current settings", e.what());
     return;
   }
-  std::lock_guard<std::mutex> lock(refinement_mutex_);
-  new_refinement_ = refinement;
+  std::lock_guard<std::mutex> lock(live_mutex_);
+  new_live_ = live;
 }
 
 void InsMOSNodelet::drop(ros1::DropReason reason, const sensor_msgs::PointCloud2& cloud, const std::string& why) {
@@ -351,11 +351,12 @@ void InsMOSNodelet::processing_loop() {
 
 void InsMOSNodelet::process(const Job& job) {
   {
-    std::lock_guard<std::mutex> lock(refinement_mutex_);
-    if (new_refinement_) {
-      segmenter_->set_refinement(*new_refinement_);
-      refinement_in_use_ = *new_refinement_;
-      new_refinement_.reset();
+    std::lock_guard<std::mutex> lock(live_mutex_);
+    if (new_live_) {
+      segmenter_->set_refinement(new_live_->refinement);
+      segmenter_->set_min_box_score(new_live_->min_box_score);
+      live_in_use_ = *new_live_;
+      new_live_.reset();
     }
   }
   const sensor_msgs::PointCloud2& cloud = *job.cloud;

@@ -36,6 +36,7 @@
 #include "insmos/segmenter.hpp"
 #include "params.hpp"
 #include "point_times.hpp"
+#include "refinement_params.hpp"
 #include "scan_stats.hpp"
 
 namespace insmos::ros1 {
@@ -121,9 +122,9 @@ class InsMOSNodelet : public nodelet::Nodelet {
 
   boost::recursive_mutex reconfigure_mutex_;
   std::unique_ptr<dynamic_reconfigure::Server<InsMOSConfig>> reconfigure_;
-  std::mutex refinement_mutex_;
-  std::optional<RefinementConfig> new_refinement_;  // applied by the processing thread
-  RefinementConfig refinement_in_use_;              // for the diagnostics
+  std::mutex live_mutex_;
+  std::optional<ros1::LiveSettings> new_live_;  // from dynamic_reconfigure, applied by the processing thread
+  ros1::LiveSettings live_in_use_;              // for the diagnostics
 
   std::mutex jobs_mutex_;
   std::condition_variable jobs_changed_;

@@ -1,6 +1,7 @@
 #include "refinement_params.hpp"
 
 #include <cstdio>
+#include <optional>
 #include <set>
 
 #include <dynamic_reconfigure/Config.h>
@@ -33,14 +34,24 @@ const RefinementParameter& parameter(const std::string& name) {
   return *p;
 }
 
+/// The class whose min_box_score parameter this is, if it is one.
+std::optional<std::size_t> min_box_score_class(const std::string& name) {
+  for (std::size_t k = 0; k < kNumObjectClasses; ++k)
+    if (name == min_box_score_parameter(static_cast<ObjectClass>(k))) return k;
+  return std::nullopt;
+}
+
 }  // namespace
 
-InsMOSConfig to_reconfigure(const RefinementConfig& refinement) {
+InsMOSConfig to_reconfigure(const LiveSettings& settings) {
   InsMOSConfig config = InsMOSConfig::__getDefault__();
   dynamic_reconfigure::Config message;
   config.__toMessage__(message);
-  for (auto& d : message.doubles) d.value = parameter(d.name).get(refinement);
-  for (auto& i : message.ints) i.value = static_cast<int>(parameter(i.name).get(refinement));
+  for (auto& d : message.doubles) {
+    const std::optional<std::size_t> cls = min_box_score_class(d.name);
+    d.value = cls ? settings.min_box_score[*cls] : parameter(d.name).get(settings.refinement);
+  }
+  for (auto& i : message.ints) i.value = static_cast<int>(parameter(i.name).get(settings.refinement));
   config.__fromMessage__(message);
   return config;
 }
@@ -49,13 +60,21 @@ RefinementOverrides reconfigure_values(const InsMOSConfig& config) {
   dynamic_reconfigure::Config message;
   config.__toMessage__(message);
   RefinementOverrides values;
-  for (const auto& d : message.doubles) values[d.name] = d.value;
+  for (const auto& d : message.doubles)
+    if (!min_box_score_class(d.name)) values[d.name] = d.value;
   for (const auto& i : message.ints) values[i.name] = i.value;
   return values;
 }
 
-RefinementConfig from_reconfigure(const InsMOSConfig& config) {
-  return apply_overrides(reconfigure_values(config), RefinementConfig{});
+LiveSettings from_reconfigure(const InsMOSConfig& config) {
+  dynamic_reconfigure::Config message;
+  config.__toMessage__(message);
+  LiveSettings settings;
+  settings.refinement = apply_overrides(reconfigure_values(config), RefinementConfig{});
+  for (const auto& d : message.doubles)
+    if (const std::optional<std::size_t> cls = min_box_score_class(d.name)) settings.min_box_score[*cls] = d.value;
+  validate_min_box_score(settings.min_box_score);
+  return settings;
 }
 
 std::vector<std::pair<std::string, std::string>> refinement_diagnostics(const RefinementConfig& refinement) {

@@ -156,6 +156,10 @@ def test_manager_answers_every_scan(ros, ros_env, sim_data):
                      timeout=60)
     assert reconf.returncode == 0, ros.log_tail("dynparam")
     assert ros.get_param("/insmos/alpha0") == pytest.approx(0.45)
+    reconf = ros.run("dynparam_boxes", ["rosrun", "dynamic_reconfigure", "dynparam", "set", "/insmos",
+                                        "min_box_score_car", "0.7"], timeout=60)
+    assert reconf.returncode == 0, ros.log_tail("dynparam_boxes")
+    assert ros.get_param("/insmos/min_box_score_car") == pytest.approx(0.7)
 
 
 

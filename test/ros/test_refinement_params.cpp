@@ -4,6 +4,7 @@
 
 #include <string>
 
+#include <dynamic_reconfigure/Config.h>
 #include <gtest/gtest.h>
 
 namespace insmos::ros1 {
@@ -23,18 +24,44 @@ TEST(RefinementParams, TheCfgIsTheTable) {
 }
 
 TEST(RefinementParams, ReconfigureRoundTrip) {
-  RefinementConfig r;
+  LiveSettings live;
+  RefinementConfig& r = live.refinement;
   r.alpha0 = 0.45;
   r.theta1 = 2;
   r.alpha_static = 0.5;
-  const InsMOSConfig c = to_reconfigure(r);
+  live.min_box_score = {0.35, 0.4, 0.05};
+  const InsMOSConfig c = to_reconfigure(live);
   EXPECT_DOUBLE_EQ(c.alpha0, 0.45);
   EXPECT_EQ(c.theta1, 2);
-  const RefinementConfig back = from_reconfigure(c);
-  for (const RefinementParameter& p : refinement_parameters()) EXPECT_EQ(p.get(back), p.get(r)) << p.name;
+  EXPECT_DOUBLE_EQ(c.min_box_score_pedestrian, 0.4);
+  const LiveSettings back = from_reconfigure(c);
+  for (const RefinementParameter& p : refinement_parameters())
+    EXPECT_EQ(p.get(back.refinement), p.get(r)) << p.name;
+  EXPECT_EQ(back.min_box_score, live.min_box_score);
   InsMOSConfig bad = c;
   bad.beta0 = 3;  // a hand-made config: the .cfg's clamp never gives this
   EXPECT_THROW(from_reconfigure(bad), std::invalid_argument);
+  bad = c;
+  bad.min_box_score_cyclist = 1.5;
+  EXPECT_THROW(from_reconfigure(bad), std::invalid_argument);
+}
+
+TEST(RefinementParams, TheCfgHasEveryClassMinBoxScore) {
+  // cfg/InsMOS.cfg lists the class names itself: they must be min_box_score_parameter()'s, in [0, 1].
+  dynamic_reconfigure::Config low, high;
+  InsMOSConfig::__getMin__().__toMessage__(low);
+  InsMOSConfig::__getMax__().__toMessage__(high);
+  for (std::size_t k = 0; k < kNumObjectClasses; ++k) {
+    const std::string name = min_box_score_parameter(static_cast<ObjectClass>(k));
+    auto find = [&](const dynamic_reconfigure::Config& m) {
+      for (const auto& d : m.doubles)
+        if (d.name == name) return d.value;
+      ADD_FAILURE() << "cfg/InsMOS.cfg has no double " << name;
+      return -1.0;
+    };
+    EXPECT_EQ(find(low), 0.0) << name;
+    EXPECT_EQ(find(high), 1.0) << name;
+  }
 }
 
 TEST(RefinementParams, DiagnosticsKeepTheirKeys) {
