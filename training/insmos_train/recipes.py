@@ -1,7 +1,10 @@
 """Data recipes: the simulated sequences the default model is trained, validated and tested on.
 
 ``train.py dataset --out ROOT --recipe default`` writes ROOT/<split>/sequences/<XX> for every entry;
-sequences already complete (same parameters) are kept, so the command is idempotent and resumable.
+sequences already complete (same parameters, and the same sensor look: the profile's fingerprint)
+are kept, so the command is idempotent and resumable. A sequence simulated with an older look of
+its sensor (a profile whose noise, dropout, intensity, ... changed since) is simulated again, and
+said so: training on a look the profile no longer has is never silent.
 """
 from __future__ import annotations
 
@@ -41,19 +44,27 @@ RECIPES = {
 
 
 def _make(job) -> str:
+    from .sim.sensors import get_profile
     from .sim.simulate import simulate_sequence
 
     root, split, (seq, scenario, seed, scans, sensor) = job
-    params = dict(sequence=seq, scenario=scenario, seed=seed, scans=scans, sensor=sensor)
+    params = dict(sequence=seq, scenario=scenario, seed=seed, scans=scans, sensor=sensor,
+                  sensor_look=get_profile(sensor).fingerprint())
     seq_dir = Path(root) / split / "sequences" / seq
     marker = seq_dir / "simulated.json"
-    if marker.exists() and json.loads(marker.read_text()).get("params") == params:
-        return f"{split}/{seq}: kept"
+    why = ""
+    if marker.exists():
+        made = json.loads(marker.read_text()).get("params", {})
+        if made == params:
+            return f"{split}/{seq}: kept"
+        if {k: v for k, v in made.items() if k != "sensor_look"} == {k: v for k, v in params.items() if k != "sensor_look"}:
+            why = f" (again: it was simulated with an older look of {sensor})"
     t0 = time.perf_counter()
     simulate_sequence(Path(root) / split, sequence=seq, scans=scans, seed=seed, sensor=sensor, scenario=scenario,
                       progress=False)
     marker.write_text(json.dumps(dict(params=params, seconds=round(time.perf_counter() - t0, 1))) + "\n")
-    return f"{split}/{seq}: {scans} {sensor} {scenario} scans (seed {seed}) in {time.perf_counter() - t0:.0f} s"
+    return (f"{split}/{seq}: {scans} {sensor} {scenario} scans (seed {seed}) in {time.perf_counter() - t0:.0f} s"
+            f"{why}")
 
 
 def make_dataset(root, recipe: str = "default", jobs: int = 1, splits=None) -> list[str]:

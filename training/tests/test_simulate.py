@@ -251,3 +251,29 @@ def test_sweep_casts_columns_over_the_revolution(tmp_path):
     moved = np.column_stack([np.cos(yaw) * p[:, 0] - np.sin(yaw) * p[:, 1],
                              np.sin(yaw) * p[:, 0] + np.cos(yaw) * p[:, 1], p[:, 2]]) + f[:, None] * relative[:3, 3]
     assert np.median(_nearest(moved, reference)) < 0.1
+
+
+def test_a_dataset_simulated_with_an_older_sensor_look_is_simulated_again(tmp_path, monkeypatch):
+    """recipes.py keeps a complete sequence only if its sensor profile still looks the same."""
+    import json
+
+    from insmos_train import recipes
+    from insmos_train.sim import simulate
+    from insmos_train.sim.sensors import get_profile
+
+    assert get_profile("hdl64").fingerprint() == get_profile("hdl64e").fingerprint()  # an alias
+    assert get_profile("hdl64").fingerprint() != get_profile("hdl64-v1").fingerprint()
+    calls = []
+    monkeypatch.setattr(simulate, "simulate_sequence", lambda *a, **k: calls.append(k))
+    entry = ("08", "urban", 3, 20, "hdl64")
+    marker = tmp_path / "val" / "sequences" / "08" / "simulated.json"
+    marker.parent.mkdir(parents=True)
+    old = dict(sequence="08", scenario="urban", seed=3, scans=20, sensor="hdl64")  # before fingerprints
+    marker.write_text(json.dumps(dict(params=old)))
+    line = recipes._make((str(tmp_path), "val", entry))
+    assert len(calls) == 1 and "older look of hdl64" in line
+    assert json.loads(marker.read_text())["params"]["sensor_look"] == get_profile("hdl64").fingerprint()
+    assert recipes._make((str(tmp_path), "val", entry)) == "val/08: kept"
+    assert len(calls) == 1
+    other = ("08", "urban", 4, 20, "hdl64")  # another seed: simulated, but not "again"
+    assert "older look" not in recipes._make((str(tmp_path), "val", other)) and len(calls) == 2

@@ -6,6 +6,7 @@ y left, z up), so every ray direction is fixed for a profile and computed once.
 """
 from __future__ import annotations
 
+import hashlib
 import math
 from dataclasses import dataclass, field
 
@@ -65,6 +66,11 @@ class LidarProfile:
     @property
     def beams(self) -> int:
         return len(self.elevations_deg)
+
+    def fingerprint(self) -> str:
+        """A short digest of every parameter of the sensor's look (its repr: all fields but the
+        cache): a dataset records it, so data simulated before a profile changed is noticed."""
+        return hashlib.sha256(repr(self).encode()).hexdigest()[:16]
 
     @property
     def elevations(self) -> np.ndarray:
