@@ -76,10 +76,7 @@ MOVING_ID_OF_CLASS = {box_io.CAR: 252, box_io.CYCLIST: 253, box_io.PEDESTRIAN: 2
 
 @dataclass(frozen=True)
 class AutolabelConfig:
-    # scans before and after scan t that give evidence: 3 s each side at 10 Hz, so that objects
-    # crawling at 0.5-1 m/s (a jam, people) move past the free-space margin (docs/TRAINING.md,
-    # "Autolabel": chosen over 10 on validation sequences; 2-3x the time of 10)
-    window: int = 30
+    window: int = 10             # scans before and after scan t that give evidence
     free_space: FreeSpaceConfig = field(default_factory=lambda: FreeSpaceConfig(margin=0.3, margin_rel=0.02))
     max_range: float = 150.0     # m: farther points are not labelled (0)
     min_through: int = 2         # scans that saw through a point for it to be evident ...
