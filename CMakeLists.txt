@@ -145,6 +145,8 @@ endif()
 add_library(insmos_core STATIC ${INSMOS_CORE_SOURCES})
 # The decision rule must round like PyTorch's separate float32 multiply and add (no FMA).
 set_source_files_properties(${INSMOS_SRC}/core/decision.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
+# Odometry-frame cells must round like numpy's separate float64 multiplies and adds (no FMA).
+set_source_files_properties(${INSMOS_SRC}/core/odometry_cells.cpp PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
 target_include_directories(insmos_core PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include>
   $<INSTALL_INTERFACE:include>)

@@ -12,7 +12,7 @@ set(INSMOS_HEADER_LAYERS
   # shared value types, file formats, small parts
   types.hpp box_filter.hpp intensity.hpp deskew.hpp kitti_io.hpp decision.hpp trace.hpp box_ops.hpp scan_window.hpp refinement.hpp
   # the exported model, the network's stages, the network, the entry point
-  model.hpp motion_net.hpp detector.hpp fusion.hpp network.hpp segmenter.hpp
+  model.hpp motion_net.hpp motion_stream.hpp detector.hpp fusion.hpp network.hpp segmenter.hpp
   # adapters on top of the entry point (own targets)
   pcl/pcl_segmenter.hpp)
 

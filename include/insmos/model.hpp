@@ -33,12 +33,24 @@ class ModelError : public std::runtime_error {
 };
 
 // ---------------------------------------------------------------- the architecture (config)
+/// Where MotionNet's 4D cells are cut (motion_net.frame): "sensor", the window's scans aligned
+/// into the current sensor frame; "odometry", each scan's own points through its own pose
+/// (scan_window.hpp odometry_cells), relative to a multiple-of-8 anchor near the current sensor.
+enum class MotionFrame { kSensor, kOdometry };
+
 struct MotionNetConfig {
   double voxel_size = 0.1;
   Vec4i stem_kernel{5, 5, 5, 1};
   Vec4i block_kernel{3, 3, 3, 3};
   std::array<int, 4> enc_widths{8, 8, 16, 32};  // stem, b1, b2, b3
   std::array<int, 3> dec_widths{32, 16, 8};     // u2, u1, u0
+  /// motion_net.causal: every submanifold kernel's t pad is k_t − 1, so a conv at scan t reads
+  /// scans t − (k_t − 1) .. t only (motion_net.hpp motion_kernel). Old model files lack the key.
+  bool causal = false;
+  MotionFrame frame = MotionFrame::kSensor;
+  /// Causal and in the odometry frame: a scan's features never change once computed, so the
+  /// core can compute each scan once (motion_stream.hpp).
+  bool streamable() const { return causal && frame == MotionFrame::kOdometry; }
 };
 
 struct DetectorConfig {

@@ -13,6 +13,8 @@
 namespace insmos {
 
 class Model;
+struct MotionNetConfig;  // model.hpp
+class MotionStream;      // motion_stream.hpp
 
 /// The constant input feature of every 4D voxel.
 constexpr float kMotionInputFeature = 0.5f;
@@ -30,8 +32,23 @@ struct PruningPlan {
 };
 PruningPlan plan_depths(std::optional<int32_t> depth, int block_reach);
 
-/// How many scans before (and after) a site a submanifold conv with this kernel reads.
-inline int temporal_reach(const Kernel& k) { return (k.size[3] - 1) / 2; }
+/// A MotionNet submanifold kernel (motion_net.kernel_pad in Python): pads centred in x, y, z
+/// ((k − 1) / 2); in t centred, or, causal, k_t − 1, so that a conv at scan t reads scans
+/// t − (k_t − 1) .. t (a conv reads in[o + off], off = tap − pad). An even k_t without causal
+/// has no centre: std::invalid_argument.
+Kernel motion_kernel(const Vec4i& size, bool causal);
+
+/// How many scans before a site a submanifold conv with this kernel reads (its t pad); a centred
+/// kernel reads as many after it, a causal one none.
+inline int temporal_reach(const Kernel& k) { return k.pad[3]; }
+
+/// How many scans before the current one the current scan's logits can depend on
+/// (motion_net.past_reach): the pruning plan's stem level plus the stem's own reach.
+int past_reach(const MotionNetConfig& cfg);
+
+/// A causal MotionNet must see every scan its current logits depend on: n_scans >= past_reach + 1
+/// (motion_net.check_window). std::invalid_argument saying so otherwise; nothing for a centred one.
+void check_window(const MotionNetConfig& cfg, int n_scans);
 
 class MotionNet {
  public:
@@ -47,6 +64,7 @@ class MotionNet {
                        NetworkTrace* trace = nullptr, StageMarks* marks = nullptr) const;
 
  private:
+  friend class MotionStream;  // runs these layers scan by scan (motion_stream.hpp)
   struct Block {
     PaddedConv conv;  // the strided (down) or transposed (up) k2 conv
     PaddedConv conv1, conv2, shortcut;

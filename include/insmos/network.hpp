@@ -21,7 +21,8 @@
 namespace insmos {
 
 class Model;       // model.hpp: the loaded NAME.json + NAME.safetensors
-class ThreadPool;  // thread_pool.hpp
+class ThreadPool;    // thread_pool.hpp
+class MotionStream;  // motion_stream.hpp
 
 /// What one forward pass gives for the current scan's valid points.
 struct NetworkOutput {
@@ -49,7 +50,8 @@ struct NetworkInput {
 };
 
 /// Quantises the window like scan_window.quantize_4d (floor(p / voxel_size), the division in
-/// float32) and voxelises it (sparse.voxelize: sites in order of first appearance).
+/// float32) and voxelises it (sparse.voxelize: sites in order of first appearance). An odometry
+/// window (Window::cells) gives each scan's cells minus odometry_anchor(current pose), time −j.
 NetworkInput make_network_input(const Window& window, double voxel_size, ThreadPool* pool = nullptr);
 
 class Network {
@@ -60,8 +62,12 @@ class Network {
   Network(const Network&) = delete;
   Network& operator=(const Network&) = delete;
 
+  /// A streamable model (causal, odometry frame: MotionNetConfig::streamable) with streaming on
+  /// computes MotionNet on the current scan's slice only, from the cached slices of the scans
+  /// before it (motion_stream.hpp): call it on every window of the stream, in order.
   NetworkOutput forward(const Window& window);
-  /// The same, recording the intermediate tensors into `trace` when it is not null.
+  /// The same, recording the intermediate tensors into `trace` when it is not null (streamed:
+  /// MotionNet's inner layers are not recorded).
   NetworkOutput forward(const Window& window, NetworkTrace* trace);
   /// From an already quantised input (the parity tests feed the Python side's).
   NetworkOutput forward(const NetworkInput& input, NetworkTrace* trace = nullptr);
@@ -69,6 +75,16 @@ class Network {
   /// On (the default): MotionNet computes only the current scan's sites and what they depend on
   /// (exact pruning, motion_net.hpp); off: every site of the window (for checks and benchmarks).
   void set_pruning(bool on);
+  /// On (the default): a streamable model streams (forward(Window)); off: the windowed pass.
+  /// Either switch starts the stream afresh.
+  void set_streaming(bool on);
+  /// True when forward(Window) streams (a streamable model, streaming on).
+  bool streams() const;
+  /// Forgets the cached slices (a window reset; the stream also restarts on a stamp that does
+  /// not increase).
+  void reset_stream();
+  /// The stream's state (cache size), null for a model that cannot stream.
+  const MotionStream* stream() const;
 
  private:
   struct Impl;

@@ -26,6 +26,9 @@ struct SegmenterConfig {
   bool refine = true;                     // run the instance-based refinement
   bool prune = true;                      // MotionNet computes only what the current scan's labels
                                           // need (exact: the same labels; false: the whole window)
+  bool stream = true;                     // a streamable model (causal, odometry frame) computes
+                                          // MotionNet once per scan (motion_stream.hpp); false:
+                                          // the windowed pass (same labels on regular timing)
   std::optional<int> n_scans;             // override the model's window length
   RefinementOverrides refinement;         // thresholds by name over the model's (refinement.hpp)
   IntensityConfig intensity;              // input intensities into [0, 1] (intensity.hpp)

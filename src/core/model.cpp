@@ -12,6 +12,8 @@
 
 #include <nlohmann/json.hpp>
 
+#include "insmos/motion_net.hpp"  // motion_kernel, check_window
+
 namespace insmos {
 
 namespace {
@@ -137,6 +139,24 @@ ModelConfig parse_config(const Fields& cfg) {
     const auto dec = m.integers("dec_widths", 3, 1);
     std::copy(enc.begin(), enc.end(), mn.enc_widths.begin());
     std::copy(dec.begin(), dec.end(), mn.dec_widths.begin());
+    // Both optional (motion_net.py: cfg.get(…, default)): models exported before them are sensor
+    // frame, centred kernels.
+    mn.causal = m.has("causal") ? m.boolean("causal") : false;
+    const std::string frame = m.has("frame") ? m.string("frame") : "sensor";
+    if (frame == "sensor") {
+      mn.frame = MotionFrame::kSensor;
+    } else if (frame == "odometry") {
+      mn.frame = MotionFrame::kOdometry;
+    } else {
+      m.fail(m.name("frame"), "is \"" + frame + "\", expected \"sensor\" or \"odometry\"");
+    }
+    for (const char* key : {"stem_kernel", "block_kernel"}) {
+      try {
+        motion_kernel(key == std::string("stem_kernel") ? mn.stem_kernel : mn.block_kernel, mn.causal);
+      } catch (const std::invalid_argument& e) {
+        m.fail(m.name(key), e.what());
+      }
+    }
   }
   {
     const Fields d = cfg.section("detector");
@@ -429,6 +449,11 @@ Model::Model(const std::string& json_path) {
     info_.window.n_scans = win.integer("n_scans", 1);
     info_.window.delta_t = win.positive("delta_t");
     info_.window.max_range = win.positive("max_range");
+    try {
+      check_window(config_.motion_net, info_.window.n_scans);
+    } catch (const std::invalid_argument& e) {
+      win.fail(win.name("n_scans"), e.what());
+    }
   }
   if (config_.detector.enabled) info_.class_names = config_.detector.classes;
   info_.refinement = parse_refinement(cfg.section("refinement"));

@@ -3,6 +3,9 @@
 
 #include "insmos/model.hpp"
 
+#include <stdexcept>
+#include <string>
+
 namespace insmos {
 
 namespace {
@@ -16,11 +19,38 @@ SparseTensor window_tensor(CoordinateManager& manager, std::vector<int32_t> coor
   return SparseTensor::from_coords(manager, 4, std::move(coords4d), std::move(feats), Vec4i{1, 1, 1, 1});
 }
 
+Kernel motion_kernel(const Vec4i& size, bool causal) {
+  if (!causal && size[3] % 2 == 0) {
+    throw std::invalid_argument("motion_net kernel [" + std::to_string(size[0]) + ", " + std::to_string(size[1]) +
+                                ", " + std::to_string(size[2]) + ", " + std::to_string(size[3]) +
+                                "]: an even temporal size needs motion_net.causal");
+  }
+  Vec4i pad{0, 0, 0, 0};
+  for (int d = 0; d < 4; ++d) pad[d] = (size[d] - 1) / 2;
+  if (causal) pad[3] = size[3] - 1;
+  return Kernel::make(4, size, pad);
+}
+
+int past_reach(const MotionNetConfig& cfg) {
+  const PruningPlan plan = plan_depths(0, temporal_reach(motion_kernel(cfg.block_kernel, cfg.causal)));
+  return *plan.level[0] + temporal_reach(motion_kernel(cfg.stem_kernel, cfg.causal));
+}
+
+void check_window(const MotionNetConfig& cfg, int n_scans) {
+  if (!cfg.causal) return;
+  const int reach = past_reach(cfg);
+  if (n_scans < reach + 1) {
+    throw std::invalid_argument("a causal motion_net reaches " + std::to_string(reach) +
+                                " scans back: window.n_scans must be >= " + std::to_string(reach + 1) + " (it is " +
+                                std::to_string(n_scans) + ")");
+  }
+}
+
 MotionNet::MotionNet(const Model& model) {
   const MotionNetConfig& cfg = model.config().motion_net;
   const double eps = model.bn_eps().motion_net;
-  stem_kernel_ = Kernel::make(4, cfg.stem_kernel);
-  block_kernel_ = Kernel::make(4, cfg.block_kernel);
+  stem_kernel_ = motion_kernel(cfg.stem_kernel, cfg.causal);
+  block_kernel_ = motion_kernel(cfg.block_kernel, cfg.causal);
   down_kernel_ = Kernel::make(4, kDownKernel);
   stem_ = pad_conv(model.sparse_conv_bn("motion_net.stem", eps));
   for (int i = 0; i < 3; ++i) {

@@ -2,6 +2,7 @@
 #include "insmos/network.hpp"
 
 #include <algorithm>
+#include <array>
 #include <chrono>
 #include <cmath>
 #include <optional>
@@ -10,6 +11,7 @@
 #include "insmos/fusion.hpp"
 #include "insmos/model.hpp"
 #include "insmos/motion_net.hpp"
+#include "insmos/motion_stream.hpp"
 #include "insmos/nn/thread_pool.hpp"
 
 namespace insmos {
@@ -33,12 +35,102 @@ Box to_box(const BoxParams& b, int label, double score) {
 }  // namespace
 
 // ---------------------------------------------------------------- the input
+namespace {
+
+// A cell as int32; beyond the packable range it is clamped to ±1e9, which voxelize() reports
+// (out_of_range) instead of a silent wrap.
+int32_t clamp_cell(int64_t c) {
+  constexpr int64_t kFar = 1000000000;
+  return static_cast<int32_t>(std::max(-kFar, std::min(kFar, c)));
+}
+
+// Voxelises 4D cells (n × 4) made of runs: run r is rows [run_begin[r], run_begin[r + 1]) with
+// time run_t[r]. The first n_current rows are the current scan's points.
+NetworkInput voxelize_runs(const std::vector<int32_t>& cells, const std::vector<int64_t>& run_begin,
+                           const std::vector<int32_t>& run_t, int64_t n_current, ThreadPool* pool) {
+  // Sites of different t never coincide: when every run has its own t, the sites in order of
+  // first appearance over the window are the runs' own, run after run. Voxelising run by run
+  // gives the same sites and order, is faster (smaller sorts) and runs in parallel. Any other
+  // layout (a t in two runs) is voxelised whole.
+  std::vector<int32_t> sorted_t = run_t;
+  std::sort(sorted_t.begin(), sorted_t.end());
+  const bool disjoint = std::adjacent_find(sorted_t.begin(), sorted_t.end()) == sorted_t.end();
+  NetworkInput in;
+  if (!disjoint || run_t.size() <= 1) {
+    Voxelization v = voxelize(cells, 4);
+    in.coords4d = std::move(v.sites);
+    in.point_site4d.assign(v.point_to_site.begin(), v.point_to_site.begin() + n_current);
+    return in;
+  }
+  const size_t runs = run_t.size();
+  std::vector<Voxelization> parts(runs);
+  auto one = [&](int64_t r, int) {
+    const int64_t b = run_begin[static_cast<size_t>(r)], e = run_begin[static_cast<size_t>(r) + 1];
+    parts[static_cast<size_t>(r)] = voxelize(cells.data() + 4 * b, e - b, 4);
+  };
+  if (pool)
+    pool->parallel_for(static_cast<int64_t>(runs), one);
+  else
+    for (size_t r = 0; r < runs; ++r) one(static_cast<int64_t>(r), 0);
+  size_t total = 0;
+  for (const Voxelization& v : parts) total += v.sites.size();
+  in.coords4d.reserve(total);
+  std::vector<int32_t> offset(runs + 1, 0);
+  for (size_t r = 0; r < runs; ++r) {
+    offset[r + 1] = offset[r] + static_cast<int32_t>(parts[r].num_sites());
+    in.coords4d.insert(in.coords4d.end(), parts[r].sites.begin(), parts[r].sites.end());
+  }
+  // the sites of the first n_current points (the current scan: normally the first run)
+  in.point_site4d.resize(static_cast<size_t>(n_current));
+  for (size_t r = 0; r < runs && run_begin[r] < n_current; ++r)
+    for (int64_t i = run_begin[r]; i < std::min<int64_t>(run_begin[r + 1], n_current); ++i)
+      in.point_site4d[static_cast<size_t>(i)] = offset[r] + parts[r].point_to_site[static_cast<size_t>(i - run_begin[r])];
+  return in;
+}
+
+// Odometry windows: every scan's cells minus the current scan's anchor, time −j.
+NetworkInput odometry_input(const Window& window, double voxel_size, ThreadPool* pool) {
+  if (window.cells.size() != window.offsets.size())
+    throw std::invalid_argument("make_network_input: an odometry window needs the cells of every scan");
+  const std::array<int64_t, 3> anchor = odometry_anchor(window.pose, voxel_size);
+  std::vector<int64_t> run_begin{0};
+  std::vector<int32_t> run_t;
+  for (size_t r = 0; r < window.cells.size(); ++r) {
+    if (!window.cells[r]) throw std::invalid_argument("make_network_input: a window scan has no odometry cells");
+    run_begin.push_back(run_begin.back() + static_cast<int64_t>(window.cells[r]->size() / 3));
+    run_t.push_back(-window.offsets[r]);
+  }
+  if (run_begin[1] != window.n_current)
+    throw std::invalid_argument("make_network_input: the current scan's cells do not match its points");
+  const int64_t n = run_begin.back();
+  std::vector<int32_t> cells(static_cast<size_t>(4 * n));
+  auto one = [&](int64_t r, int) {
+    const int64_t* src = window.cells[static_cast<size_t>(r)]->data();
+    const int32_t t = run_t[static_cast<size_t>(r)];
+    for (int64_t i = run_begin[static_cast<size_t>(r)]; i < run_begin[static_cast<size_t>(r) + 1]; ++i, src += 3) {
+      int32_t* c = cells.data() + 4 * i;
+      for (int d = 0; d < 3; ++d) c[d] = clamp_cell(src[d] - anchor[static_cast<size_t>(d)]);
+      c[3] = t;
+    }
+  };
+  if (pool)
+    pool->parallel_for(static_cast<int64_t>(run_t.size()), one);
+  else
+    for (size_t r = 0; r < run_t.size(); ++r) one(static_cast<int64_t>(r), 0);
+  NetworkInput in = voxelize_runs(cells, run_begin, run_t, window.n_current, pool);
+  in.points = window.points.topRows(window.n_current);
+  return in;
+}
+
+}  // namespace
+
 NetworkInput make_network_input(const Window& window, double voxel_size, ThreadPool* pool) {
   const int64_t n = window.points.rows();
   if (static_cast<int64_t>(window.t.size()) != n)
     throw std::invalid_argument("make_network_input: the window needs one t per point");
   if (window.n_current < 0 || window.n_current > n)
     throw std::invalid_argument("make_network_input: n_current exceeds the window's points");
+  if (window.odometry()) return odometry_input(window, voxel_size, pool);
   const float vs = static_cast<float>(voxel_size);
   std::vector<int32_t> cells(static_cast<size_t>(4 * n));
   parallel_ranges(pool, n, 65536, [&](int64_t begin, int64_t end, int) {
@@ -53,10 +145,7 @@ NetworkInput make_network_input(const Window& window, double voxel_size, ThreadP
       c[3] = window.t[static_cast<size_t>(i)];
     }
   });
-  // The window's scans are contiguous runs of one t each, and sites of different t never
-  // coincide: the sites in order of first appearance over the window are the runs' own, run after
-  // run. Voxelising run by run gives the same sites and order, is faster (smaller sorts) and runs
-  // in parallel. Any other layout (a t in two runs) is voxelised whole.
+  // the window's scans: contiguous runs of one t each
   std::vector<int64_t> run_begin;
   std::vector<int32_t> run_t;
   for (int64_t i = 0; i < n; ++i)
@@ -65,39 +154,7 @@ NetworkInput make_network_input(const Window& window, double voxel_size, ThreadP
       run_t.push_back(window.t[static_cast<size_t>(i)]);
     }
   run_begin.push_back(n);
-  std::vector<int32_t> sorted_t = run_t;
-  std::sort(sorted_t.begin(), sorted_t.end());
-  const bool disjoint = std::adjacent_find(sorted_t.begin(), sorted_t.end()) == sorted_t.end();
-  NetworkInput in;
-  if (!disjoint || run_t.size() <= 1) {
-    Voxelization v = voxelize(cells, 4);
-    in.coords4d = std::move(v.sites);
-    in.point_site4d.assign(v.point_to_site.begin(), v.point_to_site.begin() + window.n_current);
-  } else {
-    const size_t runs = run_t.size();
-    std::vector<Voxelization> parts(runs);
-    auto one = [&](int64_t r, int) {
-      const int64_t b = run_begin[static_cast<size_t>(r)], e = run_begin[static_cast<size_t>(r) + 1];
-      parts[static_cast<size_t>(r)] = voxelize(cells.data() + 4 * b, e - b, 4);
-    };
-    if (pool)
-      pool->parallel_for(static_cast<int64_t>(runs), one);
-    else
-      for (size_t r = 0; r < runs; ++r) one(static_cast<int64_t>(r), 0);
-    size_t total = 0;
-    for (const Voxelization& v : parts) total += v.sites.size();
-    in.coords4d.reserve(total);
-    std::vector<int32_t> offset(runs + 1, 0);
-    for (size_t r = 0; r < runs; ++r) {
-      offset[r + 1] = offset[r] + static_cast<int32_t>(parts[r].num_sites());
-      in.coords4d.insert(in.coords4d.end(), parts[r].sites.begin(), parts[r].sites.end());
-    }
-    // the sites of the first n_current points (the current scan: normally the first run)
-    in.point_site4d.resize(static_cast<size_t>(window.n_current));
-    for (size_t r = 0; r < runs && run_begin[r] < window.n_current; ++r)
-      for (int64_t i = run_begin[r]; i < std::min<int64_t>(run_begin[r + 1], window.n_current); ++i)
-        in.point_site4d[static_cast<size_t>(i)] = offset[r] + parts[r].point_to_site[static_cast<size_t>(i - run_begin[r])];
-  }
+  NetworkInput in = voxelize_runs(cells, run_begin, run_t, window.n_current, pool);
   in.points = window.points.topRows(window.n_current);
   return in;
 }
@@ -118,15 +175,19 @@ struct Network::Impl {
   double motion_voxel;
   MotionNet motion_net;
   bool prune = true;
+  std::optional<MotionStream> stream;  // streamable models (MotionNetConfig::streamable)
+  bool streaming = true;
   std::optional<Detector> detector;
   std::optional<Fusion> fusion;
 
   Impl(const Model& model, ThreadPool* p)
       : pool(p), motion_voxel(model.config().motion_net.voxel_size), motion_net(model) {
+    if (model.config().motion_net.streamable()) stream.emplace(motion_net, model.info().window.delta_t);
     if (model.config().detector.enabled) detector.emplace(model);
     if (model.config().fusion.enabled) fusion.emplace(model);
   }
 
+  // The windowed pass: MotionNet over the whole window's input.
   NetworkOutput forward(const NetworkInput& in, NetworkTrace* trace) {
     NetworkOutput out;
     const int64_t n = in.points.rows();
@@ -157,15 +218,55 @@ struct Network::Impl {
     }  // the 4D sets and maps are freed here
     marks.mark("motion_net.gather+free");
     out.motion_net_ms = ms_since(t0);
+    heads(in.points, out, trace, marks);
+    return out;
+  }
+
+  // The streamed pass: the current scan's odometry cells through MotionStream.
+  NetworkOutput forward_stream(const Window& w, NetworkTrace* trace) {
+    NetworkOutput out;
+    StageMarks marks(&out.stage_ms, &out.stage_cpu_ms);
+    auto t0 = Clock::now();
+    if (w.cells.empty() || !w.cells[0] || w.ids.size() != w.offsets.size())
+      throw std::invalid_argument("Network::forward: a streamed window needs its scans' ids and odometry cells");
+    const OdometryCells& cells = *w.cells[0];
+    const int64_t n = w.n_current;
+    if (static_cast<int64_t>(cells.size()) != 3 * n)
+      throw std::invalid_argument("Network::forward: the current scan's cells do not match its points");
+    const std::array<int64_t, 3> anchor = stream->anchor_for(odometry_anchor(w.pose, motion_voxel));
+    std::vector<int32_t> c4(static_cast<size_t>(4 * n));
+    for (int64_t i = 0; i < n; ++i) {
+      for (int d = 0; d < 3; ++d) c4[static_cast<size_t>(4 * i + d)] = clamp_cell(cells[static_cast<size_t>(3 * i + d)] - anchor[static_cast<size_t>(d)]);
+      c4[static_cast<size_t>(4 * i + 3)] = 0;
+    }
+    Voxelization v = voxelize(c4, 4);
+    out.input_ms = ms_since(t0);
+    marks.mark("input");
+    std::vector<MotionStream::Past> past;
+    for (size_t r = 1; r < w.offsets.size(); ++r) past.push_back({w.offsets[r], w.ids[r]});
+    const auto t1 = Clock::now();
+    const FeatureMatrix logits = stream->push(w.ids[0], w.stamps[0], std::move(v.sites), past, pool, &marks);
+    out.motion_logits.resize(n, 3);
+    for (int64_t i = 0; i < n; ++i) out.motion_logits.row(i) = logits.row(v.point_to_site[static_cast<size_t>(i)]);
+    marks.mark("motion_net.gather+free");
+    out.motion_net_ms = ms_since(t1);
+    if (trace) trace->add_matrix("input.points", w.points.data(), n, 4);
+    heads(w.points.topRows(n), out, trace, marks);
+    return out;
+  }
+
+  // The detector and the fusion on the current scan's points and MotionNet's logits.
+  void heads(const PointsXYZI& points, NetworkOutput& out, NetworkTrace* trace, StageMarks& marks) {
+    const int64_t n = points.rows();
     if (trace) trace->add_matrix("motion.point_logits", out.motion_logits.data(), n, 3);
     if (!detector) {
       out.logits = out.motion_logits;
-      return out;
+      return;
     }
     // ---- detector
-    t0 = Clock::now();
+    auto t0 = Clock::now();
     CoordinateManager m3(pool);
-    DetectorInput din = detector->voxelize(m3, in.points, out.motion_logits, pool);
+    DetectorInput din = detector->voxelize(m3, points, out.motion_logits, pool);
     if (trace) {
       trace->add_sparse("detector.input", din.x);
       trace->add_ints("detector.point_voxel", din.point_voxel, {n});
@@ -178,7 +279,7 @@ struct Network::Impl {
     out.detector_ms = ms_since(t0);
     if (!fusion) {
       out.logits = out.motion_logits;
-      return out;
+      return;
     }
     // ---- fusion
     t0 = Clock::now();
@@ -190,7 +291,6 @@ struct Network::Impl {
     }
     marks.mark("fusion.gather");
     out.fusion_ms = ms_since(t0);
-    return out;
   }
 };
 
@@ -200,6 +300,7 @@ Network::~Network() = default;
 NetworkOutput Network::forward(const Window& window) { return forward(window, nullptr); }
 
 NetworkOutput Network::forward(const Window& window, NetworkTrace* trace) {
+  if (impl_->stream && impl_->streaming && window.odometry()) return impl_->forward_stream(window, trace);
   const auto t0 = Clock::now();
   const double c0 = process_cpu_ms();
   const NetworkInput in = make_network_input(window, impl_->motion_voxel, impl_->pool);
@@ -214,5 +315,18 @@ NetworkOutput Network::forward(const Window& window, NetworkTrace* trace) {
 NetworkOutput Network::forward(const NetworkInput& input, NetworkTrace* trace) { return impl_->forward(input, trace); }
 
 void Network::set_pruning(bool on) { impl_->prune = on; }
+
+void Network::set_streaming(bool on) {
+  impl_->streaming = on;
+  if (impl_->stream) impl_->stream->clear();  // its slices would miss the scans run windowed
+}
+
+bool Network::streams() const { return impl_->stream && impl_->streaming; }
+
+void Network::reset_stream() {
+  if (impl_->stream) impl_->stream->clear();
+}
+
+const MotionStream* Network::stream() const { return impl_->stream ? &*impl_->stream : nullptr; }
 
 }  // namespace insmos

@@ -75,8 +75,10 @@ PointsXYZI align_points(const PointsXYZI& points, const Eigen::Isometry3d& pose_
   return out;
 }
 
-ScanWindow::ScanWindow(const WindowConfig& config)
-    : n_scans_(config.n_scans), delta_t_(config.delta_t), max_range_(config.max_range) {
+ScanWindow::ScanWindow(const WindowConfig& config, std::optional<double> odometry_voxel)
+    : n_scans_(config.n_scans), delta_t_(config.delta_t), max_range_(config.max_range), odometry_voxel_(odometry_voxel) {
+  if (odometry_voxel && !(*odometry_voxel > 0 && std::isfinite(*odometry_voxel)))
+    throw std::invalid_argument("ScanWindow: the odometry voxel size must be positive");
   const int n_scans = config.n_scans;
   const double delta_t = config.delta_t, max_range = config.max_range;
   if (n_scans < 1) throw std::invalid_argument("ScanWindow: n_scans must be >= 1, got " + std::to_string(n_scans));
@@ -91,17 +93,14 @@ ScanWindow::ScanWindow(const WindowConfig& config)
 
 void ScanWindow::clear() { history_.clear(); }
 
-std::vector<uint8_t> ScanWindow::push(const PointsXYZI& points, const Eigen::Isometry3d& pose, double stamp) {
+std::vector<uint8_t> ScanWindow::push(const PointsXYZI& points, const Eigen::Isometry3d& pose, double stamp,
+                                      ThreadPool* pool) {
   if (!std::isfinite(stamp)) throw std::invalid_argument("ScanWindow::push: the stamp is not finite");
   if (!finite_pose(pose)) throw std::invalid_argument("ScanWindow::push: the pose is not finite");
-  if (!history_.empty() && stamp <= history_.back().stamp) {
-    history_.clear();
-    ++resets_;
-  }
   std::vector<uint8_t> mask = valid_points(points, max_range_);
   int64_t kept = 0;
   for (uint8_t v : mask) kept += v;
-  Frame frame{PointsXYZI(kept, 4), pose, stamp};
+  Frame frame{PointsXYZI(kept, 4), pose, stamp, pushed_, nullptr};
   if (kept == points.rows()) {
     frame.points = points;
   } else {
@@ -110,6 +109,13 @@ std::vector<uint8_t> ScanWindow::push(const PointsXYZI& points, const Eigen::Iso
       if (mask[static_cast<std::size_t>(i)]) frame.points.row(r++) = points.row(i);
     }
   }
+  // Computed before the history changes: a throw (absurd pose) leaves the window as it was.
+  if (odometry_voxel_) frame.cells = std::make_shared<const OdometryCells>(odometry_cells(frame.points, pose, *odometry_voxel_, pool));
+  if (!history_.empty() && stamp <= history_.back().stamp) {
+    history_.clear();
+    ++resets_;
+  }
+  ++pushed_;
   history_.push_back(std::move(frame));
   const double horizon = (n_scans_ - 1) * delta_t_ + delta_t_ / 2;
   // Keep frames with stamp - f.stamp <= horizon (the history is sorted by stamp, oldest first).
@@ -144,12 +150,25 @@ Window ScanWindow::window(ThreadPool* pool) const {
       chosen.emplace_back(j, best);
     }
   }
+  w.n_current = current.points.rows();
+  w.scans = static_cast<int>(chosen.size());
+  w.pose = current.pose;
+  for (const auto& [j, k] : chosen) {
+    const Frame& f = history_[static_cast<std::size_t>(k)];
+    w.offsets.push_back(j);
+    w.ids.push_back(f.id);
+    w.stamps.push_back(f.stamp);
+    if (odometry_voxel_) w.cells.push_back(f.cells);
+  }
+  if (odometry_voxel_) {  // MotionNet reads the cells: nothing to align
+    w.points = current.points;
+    w.t.assign(static_cast<std::size_t>(w.n_current), 0);
+    return w;
+  }
   int64_t total = 0;
   for (const auto& c : chosen) total += history_[static_cast<std::size_t>(c.second)].points.rows();
   w.points.resize(total, 4);
   w.t.resize(static_cast<std::size_t>(total));
-  w.n_current = current.points.rows();
-  w.scans = static_cast<int>(chosen.size());
   int64_t offset = 0;
   for (const auto& [j, k] : chosen) {
     const Frame& f = history_[static_cast<std::size_t>(k)];
@@ -162,7 +181,6 @@ Window ScanWindow::window(ThreadPool* pool) const {
                       [&](int64_t b, int64_t e, int) { transform_rows(f.points, T, w.points, offset, b, e); });
     }
     std::fill(w.t.begin() + offset, w.t.begin() + offset + n, -j);
-    w.offsets.push_back(j);
     offset += n;
   }
   return w;

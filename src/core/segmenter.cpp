@@ -10,6 +10,7 @@
 
 #include "insmos/box_filter.hpp"
 #include "insmos/model.hpp"
+#include "insmos/motion_net.hpp"  // check_window
 #include "insmos/network.hpp"
 #include "insmos/refinement.hpp"
 #include "insmos/scan_window.hpp"
@@ -38,11 +39,20 @@ void drop_malformed_boxes(std::vector<Box>& boxes) {
 }
 
 // The model's window with SegmenterConfig::n_scans in place of its length.
-WindowConfig window_config(const SegmenterConfig& c, WindowConfig window) {
+WindowConfig window_config(const SegmenterConfig& c, const Model& model) {
+  WindowConfig window = model.info().window;
   if (c.n_scans) window.n_scans = *c.n_scans;
   if (window.n_scans < 1)
     throw std::invalid_argument("Segmenter: n_scans must be >= 1, got " + std::to_string(window.n_scans));
+  check_window(model.config().motion_net, window.n_scans);  // a causal model's reach (the override too)
   return window;
+}
+
+// Odometry-frame models get each scan's cells computed once, when it is pushed.
+std::optional<double> odometry_voxel(const Model& model) {
+  const MotionNetConfig& mn = model.config().motion_net;
+  if (mn.frame != MotionFrame::kOdometry) return std::nullopt;
+  return mn.voxel_size;
 }
 
 }  // namespace
@@ -62,11 +72,12 @@ struct Segmenter::Impl {
         model(c.model_path),
         pool(c.num_threads),
         network(model, &pool),
-        window(window_config(c, model.info().window)),
+        window(window_config(c, model), odometry_voxel(model)),
         refiner(apply_overrides(c.refinement, model.info().refinement)),
         intensity(c.intensity),
         min_box_score(apply_min_box_score(c.min_box_score, model.info().min_box_score)) {
     network.set_pruning(c.prune);
+    network.set_streaming(c.stream);
   }
 };
 
@@ -75,6 +86,7 @@ Segmenter::~Segmenter() = default;
 
 void Segmenter::reset() {
   impl_->window.clear();
+  impl_->network.reset_stream();
   impl_->refiner.reset();
 }
 
@@ -103,7 +115,7 @@ SegmentationResult Segmenter::process(const PointsXYZI& points, const Eigen::Iso
   PointsXYZI scaled = points;
   IntensityRange intensity = s.intensity;  // committed once the scan is accepted
   if (intensity.normalise(scaled)) result.intensity_divisor_decided = intensity.divisor();
-  const std::vector<uint8_t> valid = s.window.push(scaled, pose, stamp);  // throws before any change
+  const std::vector<uint8_t> valid = s.window.push(scaled, pose, stamp, &s.pool);  // throws before any change
   s.intensity = intensity;
   result.history_reset = s.window.reset_count() != resets;
   if (result.history_reset) s.refiner.reset();

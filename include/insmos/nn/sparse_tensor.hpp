@@ -262,6 +262,19 @@ class CoordinateManager {
   /// of kernel_map(out_id, in_id, kernel, stride of out_id), from which it is derived.
   const KernelMap& transposed_map(int in_id, int out_id, const Kernel& kernel);
 
+  /// One earlier step of a streamed 4D tensor (a causal conv computed step by step, its past
+  /// steps' features kept): its sites (n × 4, row-major; their time is replaced) placed at time t.
+  struct PastSites {
+    int32_t t;
+    const std::vector<int32_t>* coords;
+  };
+  /// The set of 4D set `current_id`'s sites (their time must exceed every past t) followed by
+  /// each past step's sites at its time t, with current_id's stride. Its time slice at the
+  /// current time (time_slice) holds the current sites in their order: a causal conv from the
+  /// stacked set onto that slice reads exactly the current and the given past sites, the same
+  /// pairs as on the whole window's set (time is a coordinate like any other). Throws like add().
+  int add_stacked(int current_id, const std::vector<PastSites>& past);
+
   /// The sites of 4D set `id` with time >= t_min, in its row order (exact pruning: the layers
   /// whose outputs only recent scans need, motion_net.hpp). Canonical: a slice of a slice is a
   /// slice of their root, one that keeps every site is the set itself, and each (root, t_min) is

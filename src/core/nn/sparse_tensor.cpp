@@ -832,6 +832,26 @@ int CoordinateManager::root_of(int id) const {
   return root < 0 ? id : root;
 }
 
+int CoordinateManager::add_stacked(int current_id, const std::vector<PastSites>& past) {
+  const CoordinateSet& cur = set(current_id);
+  if (cur.dim != 4) throw std::invalid_argument("add_stacked needs a 4D coordinate set");
+  size_t total = cur.coords.size();
+  for (const PastSites& p : past) {
+    if (!p.coords || p.coords->size() % 4) throw std::invalid_argument("add_stacked: past sites must be n x 4");
+    if (cur.size() && p.t >= cur.lo[3]) throw std::invalid_argument("add_stacked: a past step is not before the current one");
+    total += p.coords->size();
+  }
+  std::vector<int32_t> coords;
+  coords.reserve(total);
+  coords.insert(coords.end(), cur.coords.begin(), cur.coords.end());
+  for (const PastSites& p : past) {
+    const size_t begin = coords.size();
+    coords.insert(coords.end(), p.coords->begin(), p.coords->end());
+    for (size_t k = begin + 3; k < coords.size(); k += 4) coords[k] = p.t;
+  }
+  return add(4, std::move(coords), cur.stride);
+}
+
 int CoordinateManager::time_slice(int id, std::optional<int32_t> t_min) {
   const CoordinateSet& s = set(id);
   if (!t_min || (s.t_min && *t_min <= *s.t_min)) return id;
