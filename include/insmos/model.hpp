@@ -13,6 +13,7 @@
 #include <array>
 #include <cstdint>
 #include <map>
+#include <optional>
 #include <stdexcept>
 #include <string>
 #include <vector>
@@ -51,6 +52,10 @@ struct MotionNetConfig {
   /// Causal and in the odometry frame: a scan's features never change once computed, so the
   /// core can compute each scan once (motion_stream.hpp).
   bool streamable() const { return causal && frame == MotionFrame::kOdometry; }
+  /// The voxel size a ScanWindow cuts each pushed scan's odometry cells with (odometry frame), else none.
+  std::optional<double> odometry_voxel() const {
+    return frame == MotionFrame::kOdometry ? std::optional<double>(voxel_size) : std::nullopt;
+  }
 };
 
 struct DetectorConfig {

@@ -101,6 +101,8 @@ class Segmenter {
   /// The window length in use (SegmenterConfig::n_scans, else the model's) and the thread count.
   int n_scans() const;
   int num_threads() const;
+  /// True when MotionNet streams (a causal odometry-frame model and SegmenterConfig::stream).
+  bool streams() const;
 
  private:
   struct Impl;

@@ -48,13 +48,6 @@ WindowConfig window_config(const SegmenterConfig& c, const Model& model) {
   return window;
 }
 
-// Odometry-frame models get each scan's cells computed once, when it is pushed.
-std::optional<double> odometry_voxel(const Model& model) {
-  const MotionNetConfig& mn = model.config().motion_net;
-  if (mn.frame != MotionFrame::kOdometry) return std::nullopt;
-  return mn.voxel_size;
-}
-
 }  // namespace
 
 struct Segmenter::Impl {
@@ -72,7 +65,7 @@ struct Segmenter::Impl {
         model(c.model_path),
         pool(c.num_threads),
         network(model, &pool),
-        window(window_config(c, model), odometry_voxel(model)),
+        window(window_config(c, model), model.config().motion_net.odometry_voxel()),
         refiner(apply_overrides(c.refinement, model.info().refinement)),
         intensity(c.intensity),
         min_box_score(apply_min_box_score(c.min_box_score, model.info().min_box_score)) {
@@ -104,6 +97,7 @@ const MinBoxScore& Segmenter::min_box_score() const { return impl_->min_box_scor
 const ModelInfo& Segmenter::model_info() const { return impl_->model.info(); }
 int Segmenter::n_scans() const { return impl_->window.n_scans(); }
 int Segmenter::num_threads() const { return impl_->pool.size(); }
+bool Segmenter::streams() const { return impl_->network.streams(); }
 
 SegmentationResult Segmenter::process(const PointsXYZI& points, const Eigen::Isometry3d& pose, double stamp) {
   Impl& s = *impl_;

@@ -7,7 +7,8 @@
 //
 // The window is the model's N scans ending at --scan, built by insmos::ScanWindow from the
 // sequence's poses and times. Thread counts are interleaved rep by rep (a shared machine drifts);
-// every stage reports its minimum over the reps in wall time and in process CPU time (the work,
+// A streaming model (causal, odometry frame) runs its windowed pass here: streaming needs the
+// scans before, so bench_sequence times it over a sequence. Every stage reports its minimum over the reps in wall time and in process CPU time (the work,
 // all threads together: on a busy machine the wall time of one thread is inflated, its CPU time
 // much less), the whole forward pass its minimum and median. Compare ratios within one run.
 #include <algorithm>
@@ -104,7 +105,7 @@ int main(int argc, char** argv) {
     const KittiSequence seq = open_sequence(seq_path);
     if (scan < 0 || static_cast<size_t>(scan) >= seq.size()) throw std::runtime_error("--scan beyond the sequence");
     const ModelInfo& info = model.info();
-    ScanWindow sw(info.window);
+    ScanWindow sw(info.window, model.config().motion_net.odometry_voxel());
     for (int i = std::max(0, scan - 2 * info.window.n_scans); i <= scan; ++i)
       sw.push(read_scan(seq.scan_path(static_cast<size_t>(i))), seq.pose(static_cast<size_t>(i)), seq.time(static_cast<size_t>(i)));
     const Window window = sw.window();
@@ -123,6 +124,7 @@ int main(int argc, char** argv) {
       ThreadPool pool(std::abs(t));
       Network net(model, &pool);
       net.set_pruning(t > 0);
+      net.set_streaming(false);  // one window: the windowed pass (bench_sequence times streaming)
       net.forward(window);
     }
     auto keep_min = [](std::map<std::string, double>& m, const std::string& k, double v) {
@@ -134,6 +136,7 @@ int main(int argc, char** argv) {
         ThreadPool pool(std::abs(t));
         Network net(model, &pool);
         net.set_pruning(t > 0);
+        net.set_streaming(false);
         const auto t0 = std::chrono::steady_clock::now();
         const NetworkOutput out = net.forward(window);
         totals[t].push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());

@@ -9,7 +9,7 @@
 //
 // Usage (docs/OFFLINE.md):
 //   insmos_offline --model models/X.json --sequence SEQDIR --out OUTDIR [--threads N]
-//                  [--first A] [--last B] [--no-refine] [--no-prune] [--network-out NET] [--n-scans N]
+//                  [--first A] [--last B] [--no-refine] [--no-prune] [--no-stream] [--network-out NET] [--n-scans N]
 //                  [--refinement NAME=VALUE]... [--min-box-score CLASS=VALUE]...
 //                  [--progress-every K] [--quiet]
 //
@@ -42,7 +42,7 @@ namespace {
 
 const char* kUsage =
     "usage: insmos_offline --model NAME.json --sequence SEQDIR --out OUTDIR [--threads N]\n"
-    "                      [--first A] [--last B] [--no-refine] [--no-prune] [--network-out NET]\n"
+    "                      [--first A] [--last B] [--no-refine] [--no-prune] [--no-stream] [--network-out NET]\n"
     "                      [--n-scans N] [--refinement NAME=VALUE]... [--min-box-score CLASS=VALUE]...\n"
     "                      [--progress-every K] [--quiet]\n"
     "\n"
@@ -55,6 +55,8 @@ const char* kUsage =
     "  --first A, --last B scan indices (into the sorted velodyne/*.bin), inclusive\n"
     "  --no-refine         skip the instance-based refinement\n"
   "  --no-prune          compute MotionNet on the whole window (same labels, slower: for checks)\n"
+  "  --no-stream         a streaming model (causal, odometry frame) runs the windowed pass per scan\n"
+  "                      (same labels on regularly timed scans, slower: for checks)\n"
     "  --network-out NET   also write NET/predictions/NNNNNN.label: the labels before\n"
     "                      refinement, from the same pass\n"
     "  --n-scans N         window length (default: the model's)\n"
@@ -77,6 +79,7 @@ struct Args {
   std::optional<long> first, last;
   bool refine = true;
   bool prune = true;
+  bool stream = SegmenterConfig{}.stream;
   std::string network_out;
   std::optional<int> n_scans;
   RefinementOverrides refinement;
@@ -139,6 +142,8 @@ Args parse_args(int argc, char** argv) {
       a.refine = false;
     } else if (arg == "--no-prune") {
       a.prune = false;
+    } else if (arg == "--no-stream") {
+      a.stream = false;
     } else if (arg == "--network-out") {
       a.network_out = value();
     } else if (arg == "--n-scans") {
@@ -244,6 +249,7 @@ int run(const Args& args) {
     config.num_threads = args.threads;
     config.refine = args.refine;
     config.prune = args.prune;
+    config.stream = args.stream;
     config.n_scans = args.n_scans;
     config.refinement = args.refinement;
     config.min_box_score = args.min_box_score;
