@@ -36,7 +36,7 @@ from insmos_train.config import load_config  # noqa: E402
 from insmos_train.data.kitti import Sequence  # noqa: E402
 from insmos_train.export import export_model  # noqa: E402
 from insmos_train.network import InsMOS  # noqa: E402
-from insmos_train.scan_window import ScanWindow, collate, sample_tensors, stack_window  # noqa: E402
+from insmos_train.scan_window import ScanWindow, aligned, collate, sample_tensors, stack_window, window_cells  # noqa: E402
 
 
 def window_of(seq: Sequence, cfg: dict, scan: int, first: int = 0):
@@ -44,13 +44,13 @@ def window_of(seq: Sequence, cfg: dict, scan: int, first: int = 0):
     window = ScanWindow(win["n_scans"], win["delta_t"], win["max_range"])
     for i in range(first, scan + 1):
         window.push(np.asarray(seq.scan(i), np.float32), seq.pose(i), seq.time(i))
-    frames = window.frames()
-    points, t = stack_window(frames)
-    return points, t, len(frames[0][1])
+    scans = window.scans()
+    points, t = stack_window(aligned(scans))
+    return points, t, len(scans[0][1].points), window_cells(points, t, scans, cfg["motion_net"])
 
 
-def batch_of(points, t, n_current, cfg):
-    return collate([sample_tensors(points, t, n_current, cfg["motion_net"]["voxel_size"])])
+def batch_of(points, t, n_current, cells):
+    return collate([sample_tensors(points, cells, n_current)])
 
 
 @torch.no_grad()
@@ -145,10 +145,10 @@ def main(argv=None) -> int:
     model = InsMOS(cfg).eval()
     seq = Sequence(args.sequence)
     first = max(0, args.scan - 2) if args.first is None else args.first
-    batches = [batch_of(*window_of(seq, cfg, s, s), cfg) for s in args.bn_scans]
+    batches = [batch_of(*window_of(seq, cfg, s, s)) for s in args.bn_scans]
     randomize_batch_norm(model, batches, gen)
-    points, t, n_current = window_of(seq, cfg, args.scan, first)
-    tune_head(model, batch_of(points, t, n_current, cfg), args.boxes_per_class, gen)
+    points, t, n_current, cells = window_of(seq, cfg, args.scan, first)
+    tune_head(model, batch_of(points, t, n_current, cells), args.boxes_per_class, gen)
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

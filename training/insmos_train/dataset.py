@@ -14,7 +14,7 @@ import torch
 
 from .data.boxes import empty_boxes
 from .data.kitti import MOS_UNLABELED, Sequence, sequence_dirs
-from .scan_window import align, sample_tensors, stack_window, valid_mask, window_indices
+from .scan_window import Frame, aligned, sample_tensors, stack_window, valid_mask, window_cells, window_indices
 
 
 def scan_skip(seq: Sequence, delta_t: float) -> int:
@@ -31,7 +31,6 @@ class WindowDataset(torch.utils.data.Dataset):
         self.train = train
         win = cfg["window"]
         self.n_scans, self.delta_t, self.max_range = win["n_scans"], win["delta_t"], win["max_range"]
-        self.voxel_size = cfg["motion_net"]["voxel_size"]
         # train.min_label_confidence: points whose confidence/NNNNNN.bin value is below it are
         # ignored in the loss (sequences without confidence files count in full); configs saved
         # before the key existed had no such files to read
@@ -55,11 +54,10 @@ class WindowDataset(torch.utils.data.Dataset):
         return len(self.items)
 
     def load(self, k: int, i: int, n_scans: int | None = None):
-        """Aligned window frames (the newest ``n_scans``, default N), current MOS labels and boxes
-        (no augmentation)."""
+        """The window's scans [(j, Frame of its valid points)] (the newest ``n_scans``, default N),
+        current MOS labels and boxes (no augmentation)."""
         seq, skip = self.sequences[k]
-        frames, mos = [], None
-        current_pose = seq.pose(i)
+        scans, mos = [], None
         for j, idx in enumerate(window_indices(i, n_scans or self.n_scans, skip)):
             points = seq.scan(idx)
             mask = valid_mask(points, self.max_range)
@@ -69,24 +67,26 @@ class WindowDataset(torch.utils.data.Dataset):
                     # uncertain automatic labels count as unlabeled: loss weight 0 (losses.py)
                     mos = np.where(seq.confidence(i, len(points)) < self.min_confidence, MOS_UNLABELED, mos)
                 mos = mos[mask]
-            frames.append((j, align(points[mask], seq.pose(idx), current_pose)))
+            scans.append((j, Frame(points[mask], seq.pose(idx), float(seq.time(idx)))))
         boxes = seq.boxes(i) if seq.has_labels(i) or seq.has_boxes(i) else empty_boxes()
-        return frames, mos, boxes
+        return scans, mos, boxes
 
     def __getitem__(self, index: int) -> dict:
         k, i = self.items[index]
-        frames, mos, boxes = self.load(k, i, self.window_length() if self.train else self.n_scans)
-        points, t = stack_window(frames)
-        n_current = len(frames[0][1])
+        scans, mos, boxes = self.load(k, i, self.window_length() if self.train else self.n_scans)
+        points, t = stack_window(aligned(scans))
+        n_current = len(scans[0][1].points)
         box_array = np.asarray(boxes["boxes"], np.float64).copy()
+        transform = None
         if self.train and self.cfg["train"]["augment"]:
-            points, box_array = augment(points, box_array, self.rng)
+            points, box_array, transform = augment(points, box_array, self.rng)
+        cells = window_cells(points, t, scans, self.cfg["motion_net"], transform)
         if self.train:
             keep = in_xy_range(points, self.point_range)
             mos = mos[keep[:n_current]]
-            points, t = points[keep], t[keep]
+            points, cells = points[keep], cells[keep]
             n_current = int(keep[:n_current].sum())
-        sample = sample_tensors(points, t, n_current, self.voxel_size)
+        sample = sample_tensors(points, cells, n_current)
         sample["mos"] = torch.from_numpy(mos.astype(np.int64))
         sample["boxes"] = dict(boxes=box_array, labels=np.asarray(boxes["labels"]), moving=np.asarray(boxes["moving"]))
         sample["meta"] = (self.sequences[k][0].name, i)
@@ -111,10 +111,13 @@ def in_xy_range(points: np.ndarray, point_range) -> np.ndarray:
 
 
 def augment(points: np.ndarray, boxes: np.ndarray, rng: np.random.Generator):
-    """Flip y (p = 0.5), rotate about z by U(-pi/4, pi/4), scale by U(0.95, 1.05): points and boxes."""
+    """Flip y (p = 0.5), rotate about z by U(-pi/4, pi/4), scale by U(0.95, 1.05): points and boxes;
+    also returns the 4x4 matrix of the three (for odometry-frame cells, window_cells)."""
     points = points.copy()
     boxes = boxes.copy()
+    flip = np.eye(4)
     if rng.random() < 0.5:
+        flip[1, 1] = -1.0
         points[:, 1] = -points[:, 1]
         boxes[:, 1] = -boxes[:, 1]
         boxes[:, 6] = -boxes[:, 6]
@@ -127,7 +130,9 @@ def augment(points: np.ndarray, boxes: np.ndarray, rng: np.random.Generator):
     scale = rng.uniform(0.95, 1.05)
     points[:, :3] = (points[:, :3] * scale).astype(np.float32)
     boxes[:, :6] *= scale
-    return points, boxes
+    turn = np.eye(4)
+    turn[:2, :2] = rot
+    return points, boxes, np.diag([scale, scale, scale, 1.0]) @ turn @ flip
 
 
 def moving_share(dataset: WindowDataset) -> float:

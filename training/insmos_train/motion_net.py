@@ -16,6 +16,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from .scan_window import motion_frame
 from .sparse import ConvBNReLU, SparseLinear, SparseTensor
 
 NDIM = 4
@@ -83,6 +84,7 @@ class MotionNet(nn.Module):
             raise ValueError("motion_net needs 4 encoder widths (stem, b1, b2, b3) and 3 decoder widths (u2, u1, u0)")
         block_kernel, stem_kernel = tuple(cfg["block_kernel"]), tuple(cfg["stem_kernel"])
         causal = is_causal(cfg)
+        motion_frame(cfg)  # a model with an unknown input frame fails when it is built, not at its first scan
         self.stem = ConvBNReLU(1, enc[0], stem_kernel, NDIM, pad=kernel_pad(stem_kernel, causal), eps=BN_EPS)
         self.down = nn.ModuleList(Down(enc[i], enc[i + 1], block_kernel, causal) for i in range(3))
         ups, c_in = [], enc[3]

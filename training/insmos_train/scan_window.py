@@ -10,6 +10,11 @@ Two ways to fill a window, with the same result on regularly timed data:
 Window points are ordered current scan first, then j = 1, 2, ...; their time coordinate is -j.
 A point is used when it is finite and within ``max_range`` of its own sensor; the others of the
 current scan are answered "static" without entering the network.
+
+MotionNet's 4D cells (:func:`window_cells`) are those of the aligned points (``motion_net.frame =
+"sensor"``) or, ``"odometry"``, of each scan's own points through its own pose, relative to an
+anchor cell of the current pose (docs/DESIGN.md "Streaming MotionNet"); the detector sees the
+current scan's points in its own sensor frame either way.
 """
 from __future__ import annotations
 
@@ -42,6 +47,12 @@ def align(points: np.ndarray, pose_from: np.ndarray, pose_to: np.ndarray) -> np.
     out = points.copy()
     out[:, :3] = (xyz @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
     return out
+
+
+def aligned(scans: list[tuple[int, Frame]]) -> list[tuple[int, np.ndarray]]:
+    """[(j, points aligned into the frame of the first (current) scan)] of [(j, Frame)]."""
+    current = scans[0][1]
+    return [(j, f.points if k == 0 else align(f.points, f.pose, current.pose)) for k, (j, f) in enumerate(scans)]
 
 
 def stack_window(frames: list[tuple[int, np.ndarray]]):
@@ -86,6 +97,42 @@ def quantize_4d(points: np.ndarray, t: np.ndarray, voxel_size: float) -> np.ndar
     return np.concatenate([cells, t[:, None]], axis=1)
 
 
+FRAMES = ("sensor", "odometry")
+
+
+def motion_frame(motion_cfg: dict) -> str:
+    """``motion_net.frame``: where MotionNet's cells are taken ("sensor", the default of every model
+    saved before the key existed, or "odometry"); any other value is an error naming it."""
+    frame = motion_cfg.get("frame", "sensor")
+    if frame not in FRAMES:
+        raise ValueError(f"motion_net.frame: unknown value {frame!r} (expected one of {', '.join(FRAMES)})")
+    return frame
+
+
+def window_cells(points: np.ndarray, t: np.ndarray, scans: list[tuple[int, Frame]], motion_cfg: dict,
+                 transform: np.ndarray | None = None) -> np.ndarray:
+    """(M, 4) int64 MotionNet cells [x, y, z, t] of the stacked window points.
+
+    ``points``, ``t``: ``stack_window(aligned(scans))``, possibly moved by ``transform`` (4x4, in
+    the current sensor frame: the training augmentation). Sensor frame: the cells of these points.
+    Odometry frame: the cells of each scan's own points through its own pose
+    (:func:`odometry_cells`; with a transform, through ``P_0 A P_0^-1 P_j``, the same motion of
+    the scene seen from the odometry frame), minus :func:`odometry_anchor` of the current pose."""
+    voxel_size = motion_cfg["voxel_size"]
+    if motion_frame(motion_cfg) == "sensor":
+        return quantize_4d(points, t, voxel_size)
+    current = np.asarray(scans[0][1].pose, np.float64)
+    if transform is not None:
+        world = current @ np.asarray(transform, np.float64) @ np.linalg.inv(current)
+    parts = []
+    for _, f in scans:
+        pose = f.pose if transform is None else world @ np.asarray(f.pose, np.float64)
+        parts.append(odometry_cells(f.points, pose, voxel_size))
+    # the augmentation fixes the sensor's origin, so the anchor is the current pose's either way
+    cells = (np.concatenate(parts) if parts else np.zeros((0, 3), np.int64)) - odometry_anchor(current, voxel_size)
+    return np.concatenate([cells, t[:, None]], axis=1)
+
+
 class ScanWindow:
     """Online window of past scans, chosen by timestamp (mirrors ``insmos::ScanWindow``)."""
 
@@ -108,8 +155,12 @@ class ScanWindow:
 
     def frames(self) -> list[tuple[int, np.ndarray]]:
         """[(j, points aligned into the newest scan's frame)] for j = 0 .. N-1 where a scan exists."""
+        return aligned(self.scans())
+
+    def scans(self) -> list[tuple[int, Frame]]:
+        """[(j, stored scan)] for j = 0 .. N-1 where a scan exists (the newest first)."""
         current = self.history[-1]
-        out = [(0, current.points)]
+        out = [(0, current)]
         used = {len(self.history) - 1}
         for j in range(1, self.n_scans):
             target = current.stamp - j * self.delta_t
@@ -120,8 +171,7 @@ class ScanWindow:
                     best, best_gap = k, gap
             if best is not None:
                 used.add(best)
-                frame = self.history[best]
-                out.append((j, align(frame.points, frame.pose, current.pose)))
+                out.append((j, self.history[best]))
         return out
 
 
@@ -130,10 +180,16 @@ def window_indices(i: int, n_scans: int, skip: int) -> list[int]:
     return [i - j * skip for j in range(n_scans) if i - j * skip >= 0]
 
 
-def sample_tensors(points: np.ndarray, t: np.ndarray, n_current: int, voxel_size: float) -> dict:
-    """Network input of one window whose first n_current points are the current scan."""
-    coords = quantize_4d(points, t, voxel_size)
-    return dict(coords4d=coords, points=points[:n_current], n_current=n_current)
+def sample_tensors(points: np.ndarray, cells4d: np.ndarray, n_current: int) -> dict:
+    """Network input of one window whose first n_current points (and cells, window_cells) are the
+    current scan's."""
+    return dict(coords4d=cells4d, points=points[:n_current], n_current=n_current)
+
+
+def window_sample(scans: list[tuple[int, Frame]], motion_cfg: dict) -> dict:
+    """The network input of an unaugmented window [(j, Frame)] (the current scan first)."""
+    points, t = stack_window(aligned(scans))
+    return sample_tensors(points, window_cells(points, t, scans, motion_cfg), len(scans[0][1].points))
 
 
 def collate(samples: list[dict], device="cpu") -> dict:

@@ -13,7 +13,7 @@ from .decision import Decision, head_probability
 from .intensity import IntensityRange
 from .network import InsMOS
 from .refinement import Refiner
-from .scan_window import ScanWindow, sample_tensors, stack_window, collate
+from .scan_window import ScanWindow, collate, window_sample
 
 
 @dataclass
@@ -89,10 +89,9 @@ class Segmenter:
         self.intensity = intensity
         if self.window.resets != resets:
             self.refiner.reset()
-        frames = self.window.frames()
-        win_points, t = stack_window(frames)
-        n_current = len(frames[0][1])
-        batch = collate([sample_tensors(win_points, t, n_current, self.cfg["motion_net"]["voxel_size"])], self.device)
+        scans = self.window.scans()
+        sample = window_sample(scans, self.cfg["motion_net"])
+        batch = collate([sample], self.device)
         t1 = time.perf_counter()
         out = self.model(batch)
         t2 = time.perf_counter()
@@ -103,10 +102,10 @@ class Segmenter:
         prob_valid = prob.cpu().numpy()
         heads_valid = torch.stack([p_final, p_motion], dim=1).cpu().numpy()
         det = out["detections"][0]
-        xyz = win_points[:n_current, :3]
+        xyz = sample["points"][:, :3]
         if self.refine:
             moving_valid, box_moving = self.refiner(xyz, net_moving_valid, prob_valid, det["boxes"], det["labels"], pose,
-                                                    remember=len(frames) == self.window.n_scans)
+                                                    remember=len(scans) == self.window.n_scans)
         else:
             moving_valid, box_moving = net_moving_valid, np.zeros(len(det["boxes"]), bool)
         # publication (publication_mask): the refinement above saw every box
@@ -126,7 +125,7 @@ class Segmenter:
             network_moving=_scatter(valid, net_moving_valid, n, False),
             valid=valid,
             head_probability=_scatter(valid, heads_valid.astype(np.float32), n, 0.0),
-            window_scans=len(frames),
+            window_scans=len(scans),
             intensity_divisor_decided=intensity.divisor if decided else None,
             timings=dict(window=1e3 * (t1 - t0), network=1e3 * (t2 - t1), refinement=1e3 * (t3 - t2),
                          total=1e3 * (t3 - t0)),

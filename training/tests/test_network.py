@@ -161,7 +161,7 @@ def _randomise_batch_norm(model, seed=0):
             m.bias.data.copy_(torch.randn(m.num_features, generator=g) * 0.1)
 
 
-@pytest.mark.parametrize("name", ["tiny", "lite"])
+@pytest.mark.parametrize("name", ["tiny", "lite", "tiny-stream"])
 def test_pruned_network_equals_the_full_one(sim_vlp16, name):
     """Exact pruning (motion_net.py): the current scan's logits and labels are those of the
     unpruned network, and the pruned pass computes fewer MotionNet sites."""
