@@ -20,11 +20,12 @@ import torch.distributed as dist
 from tqdm import tqdm
 
 from .dataset import WindowDataset
-from .export import _unwrap, exported_tensors, load_checkpoint, load_exported, save_checkpoint
+from .export import _unwrap, exported_tensors, load_any, load_checkpoint, save_checkpoint
 from .losses import total_loss
 from .metrics import MovingIoU
 from .network import InsMOS, count_parameters, moving_label
 from .scan_window import collate
+from .sparse import Kernel, SparseConv
 
 
 def seed_everything(seed: int) -> None:
@@ -114,27 +115,55 @@ def validate(model, loader, ctx: Distributed, progress: bool) -> dict:
     return dict(val_moving_iou=tp / max(tp + fp + fn, 1), val_motion_iou=mtp / max(mtp + mfp + mfn, 1))
 
 
-def warm_start(model: torch.nn.Module, checkpoint) -> tuple[int, int]:
+def warm_start(model: torch.nn.Module, checkpoint) -> dict:
     """Copies into ``model`` every tensor of ``checkpoint`` (.pt, or an exported .json) whose name
-    and shape match; the rest
-    keeps its fresh initialisation. Returns (tensors copied, tensors of the model).
+    and shape match, and converts the sparse conv weights whose kernel taps are a subset of the
+    checkpoint's (:func:`convert_taps`); the rest keeps its fresh initialisation. Returns
+    {"copied", "converted", "total"} (tensors copied as they are, converted, of the model).
 
     This lets variants of one architecture (the ablations: fewer instance layers, no detector,
-    another window) start from one trained model, so that a short, equal fine-tuning budget
-    compares the variants instead of their luck in the first steps.
+    another window; the streaming MotionNet's causal 3x3x3x2 blocks from the centred 3x3x3x3 ones)
+    start from one trained model, so that a short, equal fine-tuning budget compares the variants
+    instead of their luck in the first steps.
 
     ``checkpoint`` is a training checkpoint (.pt) or an exported model (.json + .safetensors, e.g.
     models/default.json): adapting the shipped model to a new sensor starts from what users have.
     """
+    source_model = load_any(checkpoint)
     if Path(checkpoint).suffix == ".json":
-        source = exported_tensors(load_exported(checkpoint))
+        source = exported_tensors(source_model)
     else:
         source = load_checkpoint(checkpoint, map_location="cpu")["model"]
     target = model.state_dict()
     matched = {k: v for k, v in source.items() if k in target and target[k].shape == v.shape}
+    converted = {}
+    source_convs = dict(_unwrap(source_model).named_modules())
+    for name, conv in _unwrap(model).named_modules():
+        key = f"{name}.weight"
+        src = source_convs.get(name)
+        if (isinstance(conv, SparseConv) and isinstance(src, SparseConv) and key not in matched
+                and key in source and conv.weight.shape[1:] == source[key].shape[1:]):
+            weight = convert_taps(source[key], src.kernel, conv.kernel)
+            if weight is not None:
+                converted[key] = weight
     target.update(matched)
+    target.update(converted)
     model.load_state_dict(target)
-    return len(matched), len(target)
+    return dict(copied=len(matched), converted=len(converted), total=len(target))
+
+
+def convert_taps(weight: torch.Tensor, source: Kernel, target: Kernel) -> torch.Tensor | None:
+    """A (volume, c_in, c_out) conv weight of kernel ``source`` as one of kernel ``target``: each
+    target tap takes the source tap of the same offset (so a causal 3x3x3x2 kernel, t offsets -1
+    and 0, keeps those of a centred 3x3x3x3 one and drops its +1, which never had input at the
+    current scan); None when a target tap has no source tap of its offset."""
+    if len(source.size) != len(target.size):
+        return None
+    index = {tuple(o): k for k, o in enumerate(source.taps().tolist())}
+    rows = [index.get(tuple(o)) for o in target.taps().tolist()]
+    if any(r is None for r in rows):
+        return None
+    return weight[torch.tensor(rows, dtype=torch.long)].clone()
 
 
 def fit(cfg: dict, train_roots, val_roots, out_dir, device="auto", resume=False, progress=True,
@@ -152,9 +181,10 @@ def fit(cfg: dict, train_roots, val_roots, out_dir, device="auto", resume=False,
     start_epoch, best, history = 0, -1.0, []
     resuming = resume and (out_dir / "last.pt").exists()
     if init and not resuming:  # a resumed run has its own tensors
-        copied, total = warm_start(model, init)
+        counts = warm_start(model, init)
         if ctx.main:
-            print(f"initialised {copied} of {total} tensors from {init}")
+            print(f"initialised {counts['copied'] + counts['converted']} of {counts['total']} tensors from {init} "
+                  f"({counts['copied']} copied, {counts['converted']} conv weights converted tap by tap offset)")
     if resuming:
         state = load_checkpoint(out_dir / "last.pt", map_location=ctx.device)
         model.load_state_dict(state["model"])

@@ -10,7 +10,8 @@ import pytest
 import torch
 
 from insmos_train.dataset import WindowDataset, moving_share
-from insmos_train.export import export_model, exported_tensors, load_checkpoint
+from insmos_train.config import load_config
+from insmos_train.export import export_model, exported_tensors, load_checkpoint, load_exported
 from insmos_train.fit import fit, warm_start
 from insmos_train.network import InsMOS
 
@@ -54,8 +55,8 @@ def test_warm_start_from_an_exported_model(tmp_path, tiny_cfg):
     target = InsMOS(tiny_cfg)
     exported = exported_tensors(source)
     assert not all(torch.equal(target.state_dict()[k], v) for k, v in exported.items())
-    copied, total = warm_start(target, json_path)
-    assert copied == len(exported) and total == len(target.state_dict())
+    counts = warm_start(target, json_path)
+    assert counts == dict(copied=len(exported), converted=0, total=len(target.state_dict()))
     state = target.state_dict()
     assert all(torch.equal(state[k], v) for k, v in exported.items())
 
@@ -68,16 +69,38 @@ def test_warm_start_copies_the_tensors_whose_names_and_shapes_match(tmp_path, si
     base = load_checkpoint(tmp_path / "base" / "best.pt", map_location="cpu")["model"]
     variant = InsMOS(dict(tiny_cfg, fusion=dict(tiny_cfg["fusion"], instance_levels=[])))
     fresh = {k: v.clone() for k, v in variant.state_dict().items()}
-    copied, total = warm_start(variant, tmp_path / "base" / "best.pt")
+    counts = warm_start(variant, tmp_path / "base" / "best.pt")
     state = variant.state_dict()
     same = [k for k in state if k in base and base[k].shape == state[k].shape]
-    assert 0 < copied == len(same) < total
+    assert 0 < counts["copied"] == len(same) < counts["total"] and counts["converted"] == 0
     for k in same:
         assert torch.equal(state[k], base[k]), k
     for k in set(state) - set(same):
         assert torch.equal(state[k], fresh[k]), k  # left as initialised
     motion = [k for k in same if k.startswith("motion_net.")]
     assert motion and all(torch.equal(state[k], base[k]) for k in motion)
+
+
+def test_warm_start_converts_centred_temporal_taps_to_causal_ones(tmp_path, tiny_cfg):
+    """tiny -> tiny-stream: the block convs' 3x3x3x3 centred kernels (t offsets -1, 0, +1; x
+    fastest, t slowest) become 3x3x3x2 causal ones (t offsets -1, 0): their first 2 x 27 taps;
+    every other tensor has the same shape and is copied."""
+    torch.manual_seed(3)
+    json_path, _ = export_model(InsMOS(tiny_cfg), tmp_path / "centred.json")
+    source = exported_tensors(load_exported(json_path))
+    target = InsMOS(load_config("tiny-stream"))
+    counts = warm_start(target, json_path)
+    state = target.state_dict()
+    blocks = [k for k in state if k.startswith("motion_net.") and ".block.conv" in k and k.endswith("conv.weight")]
+    assert len(blocks) == 12 and counts == dict(copied=len(source) - 12, converted=12, total=len(state))
+    for k in blocks:
+        assert source[k].shape[0] == 81 and state[k].shape[0] == 54
+        assert torch.equal(state[k], source[k][:54]), k
+    for k in set(source) - set(blocks):
+        assert torch.equal(state[k], source[k]), k
+    # a kernel whose taps are not a subset of the source's (5 in x) is left as initialised
+    wide = InsMOS(load_config("tiny-stream", ["motion_net.block_kernel=[5,3,3,2]"]))
+    assert warm_start(wide, json_path)["converted"] == 0
 
 
 @pytest.mark.slow
