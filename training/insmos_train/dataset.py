@@ -14,6 +14,7 @@ import torch
 
 from .data.boxes import empty_boxes
 from .data.kitti import MOS_UNLABELED, Sequence, sequence_dirs
+from .losses import motion_loss_scans
 from .scan_window import Frame, aligned, sample_tensors, stack_window, valid_mask, window_cells, window_indices
 
 
@@ -35,6 +36,8 @@ class WindowDataset(torch.utils.data.Dataset):
         # ignored in the loss (sequences without confidence files count in full); configs saved
         # before the key existed had no such files to read
         self.min_confidence = float(cfg["train"].get("min_label_confidence", 0.0))
+        # train.motion_loss_scans = "window": MotionNet's loss reads every window scan's labels
+        self.window_labels = motion_loss_scans(cfg) == "window"
         self.point_range = cfg["detector"]["point_range"]
         self.sequences, self.items = [], []
         dirs = [d for root in ([roots] if isinstance(roots, (str, bytes)) or hasattr(roots, "__fspath__") else roots)
@@ -55,21 +58,26 @@ class WindowDataset(torch.utils.data.Dataset):
 
     def load(self, k: int, i: int, n_scans: int | None = None):
         """The window's scans [(j, Frame of its valid points)] (the newest ``n_scans``, default N),
-        current MOS labels and boxes (no augmentation)."""
+        the MOS labels of the current scan's points (with ``window_labels``: of every window point,
+        in the scans' order) and the current boxes (no augmentation)."""
         seq, skip = self.sequences[k]
-        scans, mos = [], None
+        scans, labels = [], []
         for j, idx in enumerate(window_indices(i, n_scans or self.n_scans, skip)):
             points = seq.scan(idx)
             mask = valid_mask(points, self.max_range)
-            if j == 0:
-                mos = seq.mos_labels(i) if seq.has_labels(i) else np.zeros(len(points), np.int64)
-                if self.min_confidence > 0 and seq.has_confidence(i):
-                    # uncertain automatic labels count as unlabeled: loss weight 0 (losses.py)
-                    mos = np.where(seq.confidence(i, len(points)) < self.min_confidence, MOS_UNLABELED, mos)
-                mos = mos[mask]
+            if j == 0 or self.window_labels:
+                labels.append(self.scan_labels(seq, idx, len(points))[mask])
             scans.append((j, Frame(points[mask], seq.pose(idx), float(seq.time(idx)))))
         boxes = seq.boxes(i) if seq.has_labels(i) or seq.has_boxes(i) else empty_boxes()
-        return scans, mos, boxes
+        return scans, np.concatenate(labels), boxes
+
+    def scan_labels(self, seq: Sequence, i: int, n_points: int) -> np.ndarray:
+        """MOS labels of scan i's points (unlabeled where the scan has none)."""
+        mos = seq.mos_labels(i) if seq.has_labels(i) else np.zeros(n_points, np.int64)
+        if self.min_confidence > 0 and seq.has_confidence(i):
+            # uncertain automatic labels count as unlabeled: loss weight 0 (losses.py)
+            mos = np.where(seq.confidence(i, n_points) < self.min_confidence, MOS_UNLABELED, mos)
+        return mos
 
     def __getitem__(self, index: int) -> dict:
         k, i = self.items[index]
@@ -83,11 +91,13 @@ class WindowDataset(torch.utils.data.Dataset):
         cells = window_cells(points, t, scans, self.cfg["motion_net"], transform)
         if self.train:
             keep = in_xy_range(points, self.point_range)
-            mos = mos[keep[:n_current]]
+            mos = mos[keep if self.window_labels else keep[:n_current]]
             points, cells = points[keep], cells[keep]
             n_current = int(keep[:n_current].sum())
         sample = sample_tensors(points, cells, n_current)
-        sample["mos"] = torch.from_numpy(mos.astype(np.int64))
+        sample["mos"] = torch.from_numpy(mos[:n_current].astype(np.int64))
+        if self.window_labels:
+            sample["window_mos"] = torch.from_numpy(mos.astype(np.int64))
         sample["boxes"] = dict(boxes=box_array, labels=np.asarray(boxes["labels"]), moving=np.asarray(boxes["moving"]))
         sample["meta"] = (self.sequences[k][0].name, i)
         return sample

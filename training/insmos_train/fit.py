@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from .dataset import WindowDataset
 from .export import _unwrap, exported_tensors, load_any, load_checkpoint, save_checkpoint
-from .losses import total_loss
+from .losses import motion_loss_scans, total_loss
 from .metrics import MovingIoU
 from .network import InsMOS, count_parameters, moving_label
 from .scan_window import collate
@@ -209,6 +209,8 @@ def fit(cfg: dict, train_roots, val_roots, out_dir, device="auto", resume=False,
               f"{len(train_set)} training windows, {len(val_set) if val_set else 0} validation windows; "
               f"device {ctx.device}, {ctx.world} process(es)")
     log_path = out_dir / "log.csv"
+    # the loss on every window scan's MotionNet logits needs the unpruned pass
+    prune = motion_loss_scans(cfg) == "current"
     step = 0
     for epoch in range(start_epoch, int(tcfg["epochs"])):
         train_loader.sampler.set_epoch(epoch)
@@ -217,7 +219,7 @@ def fit(cfg: dict, train_roots, val_roots, out_dir, device="auto", resume=False,
         bar = tqdm(train_loader, desc=f"epoch {epoch}", disable=not (progress and ctx.main), unit="batch")
         for samples in bar:
             batch = collate(samples, ctx.device)
-            out = train_model(batch)
+            out = train_model(batch, prune=prune)
             loss, parts = total_loss(out, batch, cfg)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()

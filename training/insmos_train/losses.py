@@ -3,7 +3,10 @@
 ``L = L_motion + L_mos + L_cls + reg_weight * L_reg``:
 * L_motion, L_mos: cross entropy of the MotionNet and final logits over (unlabeled, static,
   moving) on the labelled points of the current scans (unlabeled points count zero), the moving
-  class weighted by ``loss.moving_weight`` (1 = the paper's plain cross entropy);
+  class weighted by ``loss.moving_weight`` (1 = the paper's plain cross entropy); L_motion, with
+  ``train.motion_loss_scans = "window"`` (causal MotionNets only), on the points of every window
+  scan, whose logits in an unpruned causal pass are those of a stream started at the window's
+  first scan (docs/DESIGN.md "Streaming MotionNet");
 * L_cls: Gaussian focal loss (alpha 2, beta 4) of the sigmoid heatmaps, over the number of peaks;
 * L_reg: L1 of the 8 box-code channels at the object centres, over the number of objects
   (the paper writes smooth-L1; we use L1 as CenterPoint does).
@@ -18,6 +21,21 @@ import torch.nn.functional as F
 
 from . import box_ops
 from .data.kitti import MOS_UNLABELED
+from .motion_net import is_causal
+
+MOTION_LOSS_SCANS = ("current", "window")
+
+
+def motion_loss_scans(cfg: dict) -> str:
+    """``train.motion_loss_scans``: the scans whose MotionNet logits L_motion reads ("current", the
+    default, or "window"); "window" needs a causal MotionNet, since a centred kernel's earlier
+    slices read later scans and their logits are no stream's."""
+    value = cfg["train"].get("motion_loss_scans", "current")
+    if value not in MOTION_LOSS_SCANS:
+        raise ValueError(f"train.motion_loss_scans: unknown value {value!r} (expected one of {', '.join(MOTION_LOSS_SCANS)})")
+    if value == "window" and not is_causal(cfg["motion_net"]):
+        raise ValueError("train.motion_loss_scans = window needs a causal MotionNet (motion_net.causal)")
+    return value
 
 
 def detection_targets(samples_boxes: list[dict], det_cfg: dict, loss_cfg: dict, device="cpu") -> dict:
@@ -86,7 +104,11 @@ def segmentation_loss(logits: torch.Tensor, mos: torch.Tensor, moving_weight: fl
 def total_loss(out: dict, batch: dict, cfg: dict) -> tuple[torch.Tensor, dict]:
     mos = torch.cat(batch["mos"]).to(out["motion_logits"].device)
     w = cfg["loss"]["moving_weight"]
-    parts = {"motion": segmentation_loss(out["motion_logits"], mos, w)}
+    if motion_loss_scans(cfg) == "window":
+        window_mos = torch.cat(batch["window_mos"]).to(mos.device)
+        parts = {"motion": segmentation_loss(out["window_motion_logits"], window_mos, w)}
+    else:
+        parts = {"motion": segmentation_loss(out["motion_logits"], mos, w)}
     if "heatmap" in out:
         targets = detection_targets(batch["boxes"], cfg["detector"], cfg["loss"], out["heatmap"].device)
         parts["cls"] = focal_heatmap_loss(out["heatmap"], targets["heatmap"])

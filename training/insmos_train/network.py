@@ -53,6 +53,8 @@ class InsMOS(nn.Module):
             point_site = slice_row[point_site]
         motion_logits = motion_site_logits.feats[point_site]
         out = dict(motion_logits=motion_logits, motion_sites=motion_site_logits)
+        if site_rows is None and "window_point_site4d" in batch:  # unpruned: every window point's logits
+            out["window_motion_logits"] = motion_site_logits.feats[batch["window_point_site4d"]]
         if self.detector is None:
             out["logits"] = motion_logits
             out["detections"] = [empty_detections() for _ in range(batch["batch_size"])]

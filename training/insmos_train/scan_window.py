@@ -196,7 +196,7 @@ def collate(samples: list[dict], device="cpu") -> dict:
     """Batch samples: 4D sites deduplicated per sample (first-appearance order), batch column first."""
     from .sparse import voxelize
 
-    coords, point_site, points, point_batch = [], [], [], []
+    coords, point_site, window_site, points, point_batch = [], [], [], [], []
     offset = 0
     for b, s in enumerate(samples):
         c = torch.from_numpy(s["coords4d"])
@@ -204,6 +204,7 @@ def collate(samples: list[dict], device="cpu") -> dict:
         sites, p2s = voxelize(c)
         coords.append(sites)
         point_site.append(p2s[: s["n_current"]] + offset)
+        window_site.append(p2s + offset)
         offset += len(sites)
         points.append(torch.from_numpy(np.ascontiguousarray(s["points"], dtype=np.float32)))
         point_batch.append(torch.full((s["n_current"],), b, dtype=torch.long))
@@ -214,7 +215,9 @@ def collate(samples: list[dict], device="cpu") -> dict:
         point_batch=torch.cat(point_batch).to(device),
         batch_size=len(samples),
     )
-    for key in ("mos", "boxes"):
+    for key in ("mos", "boxes", "window_mos"):
         if key in samples[0]:
             batch[key] = [s[key] for s in samples]
+    if "window_mos" in batch:  # train.motion_loss_scans = "window": the site of every window point
+        batch["window_point_site4d"] = torch.cat(window_site).to(device)
     return batch

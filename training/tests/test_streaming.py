@@ -16,7 +16,7 @@ from insmos_train.export import load_exported
 from insmos_train.motion_net import MotionNet, past_reach, window_tensor
 from insmos_train.network import InsMOS
 from insmos_train.scan_window import (ODOMETRY_ANCHOR_STEP, aligned, collate, odometry_anchor, stack_window,
-                                      window_cells)
+                                      window_cells, window_sample)
 from insmos_train.segmenter import Segmenter
 
 TRAINING = Path(__file__).resolve().parents[1]
@@ -170,3 +170,48 @@ def test_a_tiny_stream_model_survives_export_and_reload(tmp_path, sim_vlp16, str
     with torch.no_grad():
         a, b = model.eval()(batch), fresh(batch)
     assert torch.equal(a["logits"], b["logits"])
+
+
+def test_motion_loss_scans_is_checked(stream_cfg):
+    from insmos_train.losses import motion_loss_scans
+
+    assert motion_loss_scans(stream_cfg) == "current"
+    assert motion_loss_scans(load_config("tiny-stream", ["train.motion_loss_scans=window"])) == "window"
+    with pytest.raises(ValueError, match="unknown value 'all'"):
+        motion_loss_scans(load_config("tiny-stream", ["train.motion_loss_scans=all"]))
+    with pytest.raises(ValueError, match="needs a causal MotionNet"):
+        motion_loss_scans(load_config("tiny", ["train.motion_loss_scans=window"]))
+
+
+def test_window_loss_reads_every_scans_streaming_logits(sim_vlp16):
+    """train.motion_loss_scans = window: the dataset labels every window point, and the unpruned
+    causal pass gives each past scan the logits that scan gets as the current one of a window that
+    starts at the same first scan (a stream started there)."""
+    cfg = load_config("tiny-stream", ["train.motion_loss_scans=window"])
+    torch.manual_seed(2)
+    model = InsMOS(cfg).eval()
+    _randomise_batch_norm(model)
+    ds = WindowDataset([sim_vlp16], cfg, train=False)
+    _, last = ds.items[-1]
+    sample = ds[len(ds) - 1]
+    batch = collate([sample])
+    scans, _, _ = ds.load(0, last)
+    sizes = [len(f.points) for _, f in scans]
+    assert len(sample["window_mos"]) == sum(sizes) and torch.equal(sample["window_mos"][: sizes[0]], sample["mos"])
+    past = sum(sizes[:3])  # scan last - 3 starts here
+    with torch.no_grad():
+        full = model(batch, prune=False)
+        assert torch.equal(full["window_motion_logits"][: sizes[0]], full["motion_logits"])
+        scans3, mos3, _ = ds.load(0, last - 3, cfg["window"]["n_scans"] - 3)  # the same first scan
+        assert np.array_equal(mos3[: sizes[3]], sample["window_mos"][past: past + sizes[3]].numpy())
+        stream = model(collate([window_sample(scans3, cfg["motion_net"])]))["motion_logits"]
+    assert torch.allclose(full["window_motion_logits"][past: past + sizes[3]], stream, atol=1e-5, rtol=0)
+
+
+def test_fit_with_the_window_loss_takes_a_step(tmp_path, sim_vlp16):
+    from insmos_train.fit import fit
+
+    cfg = load_config("tiny-stream", ["train.motion_loss_scans=window", "train.epochs=1"])
+    result = fit(cfg, [sim_vlp16], [], tmp_path / "run", progress=False, max_steps=1)
+    row = result["history"][0]
+    assert row["steps"] == 1 and np.isfinite(row["train_loss"]) and row["train_motion"] > 0
