@@ -4,13 +4,14 @@
 // unlike bench_network (one window) this feeds every scan from --first to --last in order.
 //
 //   bench_sequence --sequence SEQ_DIR --model A.json [--model B.json ...] [--stream on|off|on,off]
-//                  [--threads 1,2] [--first 0] [--last 39] [--from 13]
+//                  [--threads 1,2] [--first 0] [--last 39] [--from 13] [--stages]
 //
 // Each (model, streaming, threads) runs its own Segmenter over the same scans (read once, kept in
 // memory); scan by scan every configuration processes the scan before the next scan is read, so
 // drift on a shared machine hits them alike. --stream applies to streaming models (causal,
 // odometry frame) only: another model runs once, windowed. The statistics cover scans --from ..
 // --last (full windows by default: a 13-scan window is full from scan 12 on, 10-scan from 9).
+// --stages adds the median of every finer network stage (NetworkOutput::stage_ms) per run.
 // Prints median and 90th percentile of every stage in milliseconds, the machine's load before and
 // after, and the command.
 #include <algorithm>
@@ -21,6 +22,7 @@
 #include <cstdlib>
 #include <fstream>
 #include <iostream>
+#include <map>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -58,7 +60,7 @@ double quantile(std::vector<double> v, double q) {
 
 int usage() {
   std::cerr << "usage: bench_sequence --sequence SEQ_DIR --model A.json [--model B.json ...] [--stream on|off|on,off]\n"
-               "                      [--threads 1,2] [--first 0] [--last 39] [--from 13]\n";
+               "                      [--threads 1,2] [--first 0] [--last 39] [--from 13] [--stages]\n";
   return 2;
 }
 
@@ -69,6 +71,8 @@ struct Run {
   std::unique_ptr<Segmenter> seg;
   std::string label;
   std::vector<double> window, motion_net, detector, fusion, refinement, total;
+  std::vector<std::string> stage_order;
+  std::map<std::string, std::vector<double>> stages;
 };
 
 }  // namespace
@@ -79,6 +83,7 @@ int main(int argc, char** argv) {
   std::vector<bool> streams{true, false};
   std::vector<int> threads{1, 2};
   int first = 0, last = 39, from = 13;
+  bool stages = false;
   std::string command = argv[0];
   for (int i = 1; i < argc; ++i) command += std::string(" ") + argv[i];
   for (int i = 1; i < argc; ++i) {
@@ -101,6 +106,7 @@ int main(int argc, char** argv) {
     } else if (a == "--first") first = std::stoi(value());
     else if (a == "--last") last = std::stoi(value());
     else if (a == "--from") from = std::stoi(value());
+    else if (a == "--stages") stages = true;
     else return usage();
   }
   if (seq_path.empty() || models.empty() || streams.empty() || threads.empty() || last < first) return usage();
@@ -115,7 +121,7 @@ int main(int argc, char** argv) {
           c.model_path = m;
           c.num_threads = t;
           c.stream = s;
-          runs.push_back(Run{m, s, t, std::make_unique<Segmenter>(c), "", {}, {}, {}, {}, {}, {}});
+          runs.push_back(Run{m, s, t, std::make_unique<Segmenter>(c), "", {}, {}, {}, {}, {}, {}, {}, {}});
         }
     // A model that cannot stream runs once per thread count (its stream flag means nothing).
     std::vector<Run> kept;
@@ -144,6 +150,10 @@ int main(int argc, char** argv) {
         r.fusion.push_back(t.fusion);
         r.refinement.push_back(t.refinement);
         r.total.push_back(t.total);
+        for (const auto& [name, ms] : res.network_stages) {
+          if (!r.stages.count(name)) r.stage_order.push_back(name);
+          r.stages[name].push_back(ms);
+        }
       }
     std::printf("sequence %s, scans %d..%d timed (fed from %d), %d cores\n", seq_path.c_str(), from, last, first,
                 static_cast<int>(std::thread::hardware_concurrency()));
@@ -160,6 +170,12 @@ int main(int argc, char** argv) {
       std::printf("%-28s %15s %15s %15s %15s %15s %15s\n", r.label.c_str(), cell(r.window).c_str(),
                   cell(r.motion_net).c_str(), cell(r.detector).c_str(), cell(r.fusion).c_str(),
                   cell(r.refinement).c_str(), cell(r.total).c_str());
+    if (stages)
+      for (const Run& r : runs) {
+        std::printf("\n%s, network stages (median ms):\n", r.label.c_str());
+        for (const std::string& name : r.stage_order)
+          std::printf("  %-32s %8.1f\n", name.c_str(), quantile(r.stages.at(name), 0.5));
+      }
   } catch (const std::exception& e) {
     std::cerr << "bench_sequence: " << e.what() << "\n";
     return 1;

@@ -28,7 +28,8 @@ def core_tests_bin():
 
 @pytest.fixture(scope="session")
 def core_data(tmp_path_factory):
-    """10 simulated 32-beam scans (~46k points each), an untrained tiny model and a 'lively' one."""
+    """10 simulated 32-beam scans (~46k points each), an untrained tiny model and 'lively' ones (tiny and
+    tiny-stream)."""
     root = tmp_path_factory.mktemp("insmos_e2e_core")
     run_checked(TRAIN + ["simulate", "--out", root / "sim", "--scans", "10", "--sensor", "vlp32", "--seed", "3",
                          "--quiet"], timeout=900)
@@ -40,5 +41,8 @@ def core_data(tmp_path_factory):
     # The same weights answering only boxes from a score on (the lively scores lie around 0.1).
     lively_min_box_score = with_config(lively, root / "model" / "lively_min_box_score.json", "detector",
                                        dict(min_box_score=list(LIVELY_MIN_BOX_SCORE)))
+    # Streaming MotionNet (causal, odometry frame): the C++ core streams it, Python runs its windowed pass.
+    lively_stream = make_lively_model(root / "model" / "lively_stream.json", config="tiny-stream")
     return dict(root=root, sequence=root / "sim" / "sequences" / "00", tiny=root / "model" / "tiny.json",
-                lively=lively, lively_threshold=lively_threshold, lively_min_box_score=lively_min_box_score)
+                lively=lively, lively_threshold=lively_threshold, lively_min_box_score=lively_min_box_score,
+                lively_stream=lively_stream)

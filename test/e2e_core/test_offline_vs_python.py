@@ -7,6 +7,9 @@ What must agree, and why these tolerances:
   point within an ulp of a voxel boundary after the float alignment, may come out differently;
   anything systematic (a wrong window, scatter, argmax tie rule, refinement rule) costs far more
   than 0.1 %. (On this data they agree on every point.)
+* stream: a tiny-stream model (causal, odometry frame), which the C++ core streams scan by scan
+  (motion_stream.hpp) while Python runs the windowed causal pass: the same labels by construction
+  on these regularly timed scans.
 * boxes: the same number in every scan, the same class, moving state and order; centres and sizes
   within 1e-3 m, headings within 1e-3 rad, scores within 1e-4. The float32 error of a centre 60 m
   out is ~5e-6 m and the files have 6 decimals, so 1e-3 m leaves room for rounding only, while any
@@ -58,8 +61,8 @@ def compare(cpp: Path, py: Path, scans: list[str]) -> dict:
 
 @pytest.mark.slow  # a PyTorch run over 10 scans: 1-3 min on 2 shared cores
 @pytest.mark.parametrize("refine,model_key", [(True, "lively"), (False, "lively"), (True, "lively_threshold"),
-                                              (True, "lively_min_box_score")],
-                         ids=["refine", "no-refine", "threshold-decision", "min-box-score"])
+                                              (True, "lively_min_box_score"), (True, "lively_stream")],
+                         ids=["refine", "no-refine", "threshold-decision", "min-box-score", "stream"])
 def test_offline_matches_train_py_predict(offline_bin, core_data, tmp_path, refine, model_key):
     seq, model = core_data["sequence"], core_data[model_key]
     flag = [] if refine else ["--no-refine"]

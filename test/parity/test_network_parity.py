@@ -131,12 +131,20 @@ def expand(names):
     return out
 
 
-@pytest.fixture(scope="module")
-def tiny_case(tmp_path_factory, vlp16_sequence) -> dict:
-    return make_case(tmp_path_factory.mktemp("tiny"), vlp16_sequence, "tiny")
+# tiny-stream: causal 3x3x3x2 blocks on odometry-frame cells (issue 15, lever 4); C++ runs its
+# windowed pass on the fixture's input (the streamed one equals it bit for bit:
+# test/core/test_motion_stream.cpp; test/e2e_core compares the streamed pipeline with Python's).
+@pytest.fixture(scope="module", params=["tiny", "tiny-stream"])
+def tiny_case(request, tmp_path_factory, vlp16_sequence) -> dict:
+    case = make_case(tmp_path_factory.mktemp(request.param), vlp16_sequence, request.param)
+    case["odometry"] = json.loads(case["model"].read_text())["config"]["motion_net"].get("frame") == "odometry"
+    return case
 
 
 def test_tiny_from_the_window(binary, tiny_case):
+    if tiny_case["odometry"]:
+        pytest.skip("window.safetensors holds the aligned window; an odometry-frame model reads each scan's own "
+                    "cells, which only the fixture input carries (the next test)")
     result = check(binary, tiny_case)
     assert_stages(result, expand(MOTION + DETECTOR + FUSION))
     assert result["boxes"] > 5, "the parity case should detect boxes (make_parity_case.tune_head)"
