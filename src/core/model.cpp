@@ -150,9 +150,10 @@ ModelConfig parse_config(const Fields& cfg) {
     } else {
       m.fail(m.name("frame"), "is \"" + frame + "\", expected \"sensor\" or \"odometry\"");
     }
-    for (const char* key : {"stem_kernel", "block_kernel"}) {
+    for (const auto& [key, size] : {std::pair<const char*, Vec4i>{"stem_kernel", mn.stem_kernel},
+                                    std::pair<const char*, Vec4i>{"block_kernel", mn.block_kernel}}) {
       try {
-        motion_kernel(key == std::string("stem_kernel") ? mn.stem_kernel : mn.block_kernel, mn.causal);
+        motion_kernel(size, mn.causal);  // an even k_t needs causal
       } catch (const std::invalid_argument& e) {
         m.fail(m.name(key), e.what());
       }

@@ -164,11 +164,11 @@ TEST_F(StreamModel, PruningGivesTheLogitsOfTheWholeCausalWindow) {
 
 // Streaming gives the windowed pass's logits bit for bit: partial windows at the start, a scan
 // that never reaches the core (k = 7), a reset (the stamp goes back at k = 20), and an ego jump
-// far enough for the stream to re-anchor (k >= 30).
+// far enough for the stream to re-anchor (k >= 30); with 1 thread as with 2.
 TEST_F(StreamModel, StreamingGivesTheWindowedLogitsAndStaysBounded) {
   const Model m(TinyModel(stream_config()).write(dir_));
-  ThreadPool pool(2);
-  Network streamed(m, &pool), windowed(m, &pool);
+  ThreadPool pool(2), one(1);
+  Network streamed(m, &pool), windowed(m, &pool), streamed_one(m, &one);  // ~threads changes nothing
   windowed.set_streaming(false);
   ASSERT_TRUE(streamed.streams());
   ASSERT_FALSE(windowed.streams());
@@ -182,9 +182,10 @@ TEST_F(StreamModel, StreamingGivesTheWindowedLogitsAndStaysBounded) {
     const Eigen::Isometry3d pose = Scene::pose(k, k >= 30 ? jump : 0);
     window.push(Scene::scan(k, pose), pose, stamp, &pool);
     const Window w = window.window(&pool);
-    const NetworkOutput a = streamed.forward(w), b = windowed.forward(w);
+    const NetworkOutput a = streamed.forward(w), b = windowed.forward(w), c = streamed_one.forward(w);
     ASSERT_EQ(a.motion_logits.rows(), w.n_current);
     EXPECT_EQ(a.motion_logits, b.motion_logits) << "scan " << k << " (" << w.scans << " scans)";
+    EXPECT_EQ(a.motion_logits, c.motion_logits) << "scan " << k << ", 1 thread";
     EXPECT_EQ(a.logits, b.logits) << "scan " << k;
     ++compared;
     most_cached = std::max(most_cached, streamed.stream()->cached_scans());
