@@ -177,11 +177,15 @@ struct Network::Impl {
   bool prune = true;
   std::optional<MotionStream> stream;  // streamable models (MotionNetConfig::streamable)
   bool streaming = true;
+  bool odometry_frame;  // motion_net.frame = "odometry": windows must carry each scan's cells
   std::optional<Detector> detector;
   std::optional<Fusion> fusion;
 
   Impl(const Model& model, ThreadPool* p)
-      : pool(p), motion_voxel(model.config().motion_net.voxel_size), motion_net(model) {
+      : pool(p),
+        motion_voxel(model.config().motion_net.voxel_size),
+        motion_net(model),
+        odometry_frame(model.config().motion_net.frame == MotionFrame::kOdometry) {
     if (model.config().motion_net.streamable()) stream.emplace(motion_net, model.info().window.delta_t);
     if (model.config().detector.enabled) detector.emplace(model);
     if (model.config().fusion.enabled) fusion.emplace(model);
@@ -300,6 +304,13 @@ Network::~Network() = default;
 NetworkOutput Network::forward(const Window& window) { return forward(window, nullptr); }
 
 NetworkOutput Network::forward(const Window& window, NetworkTrace* trace) {
+  if (impl_->odometry_frame != window.odometry() && window.scans > 0) {
+    // Cells of the wrong frame would run silently with other semantics.
+    throw std::invalid_argument(impl_->odometry_frame
+                                    ? "Network::forward: an odometry-frame model needs an odometry window (a ScanWindow "
+                                      "made with MotionNetConfig::odometry_voxel())"
+                                    : "Network::forward: a sensor-frame model got an odometry window");
+  }
   if (impl_->stream && impl_->streaming && window.odometry()) return impl_->forward_stream(window, trace);
   const auto t0 = Clock::now();
   const double c0 = process_cpu_ms();

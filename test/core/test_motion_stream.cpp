@@ -219,5 +219,14 @@ TEST_F(StreamModel, SegmenterStreamsByDefaultWithTheLabelsOfTheWindowedPass) {
   }
 }
 
+TEST_F(StreamModel, AWindowOfTheWrongFrameIsAnError) {
+  const Model m(TinyModel(stream_config()).write(dir_));
+  ThreadPool pool(1);
+  Network net(m, &pool);
+  ScanWindow sensor(m.info().window);  // no odometry voxel: aligned points, no cells
+  sensor.push(Scene::scan(0, Scene::pose(0)), Scene::pose(0), 0.0);
+  EXPECT_THROW(net.forward(sensor.window()), std::invalid_argument);
+}
+
 }  // namespace
 }  // namespace insmos
