@@ -42,3 +42,17 @@ def tiny_cfg():
     from insmos_train.config import load_config
 
     return load_config("tiny")
+
+
+def randomise_batch_norm(module, seed=0):
+    """Non-trivial eval-mode BatchNorm statistics, so that passes that should agree (pruned and
+    full, offline and online, streamed and windowed) could differ if they did not."""
+    import torch
+
+    g = torch.Generator().manual_seed(seed)
+    for m in module.modules():
+        if isinstance(m, torch.nn.BatchNorm1d):
+            m.running_mean.copy_(torch.randn(m.num_features, generator=g) * 0.1)
+            m.running_var.copy_(torch.rand(m.num_features, generator=g) + 0.5)
+            m.weight.data.copy_(torch.rand(m.num_features, generator=g) + 0.5)
+            m.bias.data.copy_(torch.randn(m.num_features, generator=g) * 0.1)

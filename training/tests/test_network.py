@@ -14,6 +14,8 @@ from insmos_train.network import InsMOS
 from insmos_train.scan_window import collate
 from insmos_train.segmenter import Segmenter
 
+from conftest import randomise_batch_norm
+
 
 @pytest.fixture(scope="module")
 def window(sim_vlp16, tiny_cfg):
@@ -150,17 +152,6 @@ def test_fixtures_hold_every_stage(tmp_path, sim_vlp16, tiny_cfg):
         assert key in names, key
 
 
-def _randomise_batch_norm(model, seed=0):
-    """Non-trivial eval-mode BatchNorm statistics, so that pruned and full passes could differ."""
-    g = torch.Generator().manual_seed(seed)
-    for m in model.modules():
-        if isinstance(m, torch.nn.BatchNorm1d):
-            m.running_mean.copy_(torch.randn(m.num_features, generator=g) * 0.1)
-            m.running_var.copy_(torch.rand(m.num_features, generator=g) + 0.5)
-            m.weight.data.copy_(torch.rand(m.num_features, generator=g) + 0.5)
-            m.bias.data.copy_(torch.randn(m.num_features, generator=g) * 0.1)
-
-
 @pytest.mark.parametrize("name", ["tiny", "lite", "tiny-stream"])
 def test_pruned_network_equals_the_full_one(sim_vlp16, name):
     """Exact pruning (motion_net.py): the current scan's logits and labels are those of the
@@ -170,7 +161,7 @@ def test_pruned_network_equals_the_full_one(sim_vlp16, name):
     batch = collate([ds[len(ds) - 1], ds[len(ds) - 3]])  # two full windows in one batch
     torch.manual_seed(3)
     model = InsMOS(cfg).eval()
-    _randomise_batch_norm(model)
+    randomise_batch_norm(model)
     with torch.no_grad():
         full, pruned = model(batch, prune=False), model(batch, prune=True)
     for key in ("motion_logits", "logits"):
@@ -187,7 +178,7 @@ def test_pruned_gradients_equal_the_full_ones(window, tiny_cfg):
     for prune in (False, True):
         torch.manual_seed(0)
         model = InsMOS(tiny_cfg).eval()
-        _randomise_batch_norm(model)
+        randomise_batch_norm(model)
         out = model(window, prune=prune)
         loss = torch.nn.functional.cross_entropy(out["motion_logits"], torch.arange(len(out["motion_logits"])) % 3)
         loss.backward()

@@ -19,18 +19,16 @@ from insmos_train.scan_window import (ODOMETRY_ANCHOR_STEP, aligned, collate, od
                                       window_cells, window_sample)
 from insmos_train.segmenter import Segmenter
 
+from conftest import randomise_batch_norm
+
 TRAINING = Path(__file__).resolve().parents[1]
 
 
-def _randomise_batch_norm(module, seed=0):
-    """Non-trivial eval-mode BatchNorm, so that features depend on more than the weights' signs."""
-    g = torch.Generator().manual_seed(seed)
-    for m in module.modules():
-        if isinstance(m, torch.nn.BatchNorm1d):
-            m.running_mean.copy_(torch.randn(m.num_features, generator=g) * 0.1)
-            m.running_var.copy_(torch.rand(m.num_features, generator=g) + 0.5)
-            m.weight.data.copy_(torch.rand(m.num_features, generator=g) + 0.5)
-            m.bias.data.copy_(torch.randn(m.num_features, generator=g) * 0.1)
+def _random_model(cfg, seed):
+    torch.manual_seed(seed)
+    model = InsMOS(cfg).eval()
+    randomise_batch_norm(model)
+    return model
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +40,7 @@ def stream_cfg():
 def motion_net(stream_cfg):
     torch.manual_seed(7)
     net = MotionNet(stream_cfg["motion_net"]).eval()
-    _randomise_batch_norm(net)
+    randomise_batch_norm(net)
     return net
 
 
@@ -103,7 +101,7 @@ def test_later_scans_change_no_feature_of_earlier_slices_of_a_causal_pass(sim_vl
     cfg = load_config(name)
     torch.manual_seed(7)
     net = MotionNet(cfg["motion_net"]).eval()
-    _randomise_batch_norm(net)
+    randomise_batch_norm(net)
     stream = dict(cfg["motion_net"], frame="odometry")
     ds = WindowDataset([sim_vlp16], cfg, train=False, full_windows_only=False)
     windows = []
@@ -137,9 +135,7 @@ def test_offline_and_online_windows_give_the_same_logits(sim_vlp16, name):
     """WindowDataset (scan i and i - j) and the Segmenter's ScanWindow (stamps) build the same
     cells on a regularly timed sequence, hence the same network outputs."""
     cfg = load_config(name)
-    torch.manual_seed(5)
-    model = InsMOS(cfg).eval()
-    _randomise_batch_norm(model)
+    model = _random_model(cfg, 5)
     ds = WindowDataset([sim_vlp16], cfg, train=False)
     _, last = ds.items[-1]
     offline = ds[len(ds) - 1]
@@ -188,9 +184,7 @@ def test_window_loss_reads_every_scans_streaming_logits(sim_vlp16):
     causal pass gives each past scan the logits that scan gets as the current one of a window that
     starts at the same first scan (a stream started there)."""
     cfg = load_config("tiny-stream", ["train.motion_loss_scans=window"])
-    torch.manual_seed(2)
-    model = InsMOS(cfg).eval()
-    _randomise_batch_norm(model)
+    model = _random_model(cfg, 2)
     ds = WindowDataset([sim_vlp16], cfg, train=False)
     _, last = ds.items[-1]
     sample = ds[len(ds) - 1]
