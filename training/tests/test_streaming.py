@@ -15,8 +15,8 @@ from insmos_train.decision import head_probability
 from insmos_train.export import load_exported
 from insmos_train.motion_net import MotionNet, past_reach, window_tensor
 from insmos_train.network import InsMOS
-from insmos_train.scan_window import (ODOMETRY_ANCHOR_STEP, aligned, collate, odometry_anchor, stack_window,
-                                      window_cells, window_sample)
+from insmos_train.scan_window import (ODOMETRY_ANCHOR_STEP, aligned, collate, odometry_anchor, odometry_cells,
+                                      stack_window, window_cells, window_sample)
 from insmos_train.segmenter import Segmenter
 
 from conftest import randomise_batch_norm
@@ -209,3 +209,23 @@ def test_fit_with_the_window_loss_takes_a_step(tmp_path, sim_vlp16):
     result = fit(cfg, [sim_vlp16], [], tmp_path / "run", progress=False, max_steps=1)
     row = result["history"][0]
     assert row["steps"] == 1 and np.isfinite(row["train_loss"]) and row["train_motion"] > 0
+
+
+def test_augmented_odometry_cells_move_with_the_augmented_points(sim_vlp16, stream_cfg):
+    """Training augmentation (flip, turn, scale about the current sensor) moves the odometry cells
+    as it moves the points the detector sees: the current scan's cells are those of its augmented
+    points through the current pose."""
+    from insmos_train.dataset import augment
+
+    ds = WindowDataset([sim_vlp16], stream_cfg, train=False)
+    scans, _, _ = ds.load(0, 15)
+    points, t = stack_window(aligned(scans))
+    moved, _, transform = augment(points, np.zeros((0, 7)), np.random.default_rng(4))
+    assert not np.allclose(transform, np.eye(4))
+    cfg = stream_cfg["motion_net"]
+    cells = window_cells(moved, t, scans, cfg, transform)
+    n = len(scans[0][1].points)
+    expected = odometry_cells(moved[:n], scans[0][1].pose, cfg["voxel_size"]) - odometry_anchor(scans[0][1].pose, cfg["voxel_size"])
+    assert np.mean((cells[:n, :3] == expected).all(1)) > 0.999  # float32 rounding of the moved points aside
+    plain = window_cells(points, t, scans, cfg)
+    assert np.mean((cells[:n, :3] == plain[:n, :3]).all(1)) < 0.5  # it did move them
