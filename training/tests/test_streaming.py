@@ -15,22 +15,20 @@ from insmos_train.decision import head_probability
 from insmos_train.export import load_exported
 from insmos_train.motion_net import MotionNet, past_reach, window_tensor
 from insmos_train.network import InsMOS
-from insmos_train.scan_window import (ODOMETRY_ANCHOR_STEP, aligned, collate, odometry_anchor, stack_window,
-                                      window_cells, window_sample)
+from insmos_train.scan_window import (ODOMETRY_ANCHOR_STEP, aligned, collate, odometry_anchor, odometry_cells,
+                                      stack_window, window_cells, window_sample)
 from insmos_train.segmenter import Segmenter
+
+from conftest import randomise_batch_norm
 
 TRAINING = Path(__file__).resolve().parents[1]
 
 
-def _randomise_batch_norm(module, seed=0):
-    """Non-trivial eval-mode BatchNorm, so that features depend on more than the weights' signs."""
-    g = torch.Generator().manual_seed(seed)
-    for m in module.modules():
-        if isinstance(m, torch.nn.BatchNorm1d):
-            m.running_mean.copy_(torch.randn(m.num_features, generator=g) * 0.1)
-            m.running_var.copy_(torch.rand(m.num_features, generator=g) + 0.5)
-            m.weight.data.copy_(torch.rand(m.num_features, generator=g) + 0.5)
-            m.bias.data.copy_(torch.randn(m.num_features, generator=g) * 0.1)
+def _random_model(cfg, seed):
+    torch.manual_seed(seed)
+    model = InsMOS(cfg).eval()
+    randomise_batch_norm(model)
+    return model
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +40,7 @@ def stream_cfg():
 def motion_net(stream_cfg):
     torch.manual_seed(7)
     net = MotionNet(stream_cfg["motion_net"]).eval()
-    _randomise_batch_norm(net)
+    randomise_batch_norm(net)
     return net
 
 
@@ -103,7 +101,7 @@ def test_later_scans_change_no_feature_of_earlier_slices_of_a_causal_pass(sim_vl
     cfg = load_config(name)
     torch.manual_seed(7)
     net = MotionNet(cfg["motion_net"]).eval()
-    _randomise_batch_norm(net)
+    randomise_batch_norm(net)
     stream = dict(cfg["motion_net"], frame="odometry")
     ds = WindowDataset([sim_vlp16], cfg, train=False, full_windows_only=False)
     windows = []
@@ -137,9 +135,7 @@ def test_offline_and_online_windows_give_the_same_logits(sim_vlp16, name):
     """WindowDataset (scan i and i - j) and the Segmenter's ScanWindow (stamps) build the same
     cells on a regularly timed sequence, hence the same network outputs."""
     cfg = load_config(name)
-    torch.manual_seed(5)
-    model = InsMOS(cfg).eval()
-    _randomise_batch_norm(model)
+    model = _random_model(cfg, 5)
     ds = WindowDataset([sim_vlp16], cfg, train=False)
     _, last = ds.items[-1]
     offline = ds[len(ds) - 1]
@@ -188,9 +184,7 @@ def test_window_loss_reads_every_scans_streaming_logits(sim_vlp16):
     causal pass gives each past scan the logits that scan gets as the current one of a window that
     starts at the same first scan (a stream started there)."""
     cfg = load_config("tiny-stream", ["train.motion_loss_scans=window"])
-    torch.manual_seed(2)
-    model = InsMOS(cfg).eval()
-    _randomise_batch_norm(model)
+    model = _random_model(cfg, 2)
     ds = WindowDataset([sim_vlp16], cfg, train=False)
     _, last = ds.items[-1]
     sample = ds[len(ds) - 1]
@@ -215,3 +209,23 @@ def test_fit_with_the_window_loss_takes_a_step(tmp_path, sim_vlp16):
     result = fit(cfg, [sim_vlp16], [], tmp_path / "run", progress=False, max_steps=1)
     row = result["history"][0]
     assert row["steps"] == 1 and np.isfinite(row["train_loss"]) and row["train_motion"] > 0
+
+
+def test_augmented_odometry_cells_move_with_the_augmented_points(sim_vlp16, stream_cfg):
+    """Training augmentation (flip, turn, scale about the current sensor) moves the odometry cells
+    as it moves the points the detector sees: the current scan's cells are those of its augmented
+    points through the current pose."""
+    from insmos_train.dataset import augment
+
+    ds = WindowDataset([sim_vlp16], stream_cfg, train=False)
+    scans, _, _ = ds.load(0, 15)
+    points, t = stack_window(aligned(scans))
+    moved, _, transform = augment(points, np.zeros((0, 7)), np.random.default_rng(4))
+    assert not np.allclose(transform, np.eye(4))
+    cfg = stream_cfg["motion_net"]
+    cells = window_cells(moved, t, scans, cfg, transform)
+    n = len(scans[0][1].points)
+    expected = odometry_cells(moved[:n], scans[0][1].pose, cfg["voxel_size"]) - odometry_anchor(scans[0][1].pose, cfg["voxel_size"])
+    assert np.mean((cells[:n, :3] == expected).all(1)) > 0.999  # float32 rounding of the moved points aside
+    plain = window_cells(points, t, scans, cfg)
+    assert np.mean((cells[:n, :3] == plain[:n, :3]).all(1)) < 0.5  # it did move them
