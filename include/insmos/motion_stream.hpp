@@ -77,8 +77,10 @@ class MotionStream {
   // The cached slices a conv reads: (j, the layer on scan j) for the window scans j <= its reach.
   using PastLayers = std::vector<std::pair<int, const Layer*>>;
   // A BasicBlock on the current slice x, reading the past slices of its input; keeps x's sites
-  // and its two convs' inputs in `keep`.
-  SparseTensor block(const SparseTensor& x, const PastLayers& past, const MotionNet::Block& b, Layer& keep) const;
+  // and its two convs' inputs in `keep`. `sets`: the stacked set and its current slice, made
+  // here when −1 (a block on the same sites and past scans may pass them on).
+  SparseTensor block(const SparseTensor& x, const PastLayers& past, const MotionNet::Block& b, Layer& keep,
+                     std::pair<int, int>& sets) const;
   void drop_unreachable(double stamp);
 
   const MotionNet& net_;

@@ -100,12 +100,13 @@ void MotionStream::drop_unreachable(double stamp) {
 }
 
 SparseTensor MotionStream::block(const SparseTensor& x, const PastLayers& past, const MotionNet::Block& b,
-                                 Layer& keep) const {
+                                 Layer& keep, std::pair<int, int>& sets) const {
   // As basic_block (padded_conv.cpp): h = relu(conv1(x)), out = relu(conv2(h) + shortcut(x)),
   // each conv from the stacked (current + past) set onto the current slice.
   CoordinateManager& m = *x.manager;
   ThreadPool* pool = m.pool();
-  const auto [all, cur] = stacked_sets(m, x.set_id, past);
+  if (sets.first < 0) sets = stacked_sets(m, x.set_id, past);
+  const auto [all, cur] = sets;
   const KernelMap& map = m.kernel_map(all, cur, net_.block_kernel_, x.stride());
   FeatureMatrix h = apply_padded(map, stack_rows(x.feats, past, 0), b.conv1, Epilogue{true, nullptr}, pool);
   const FeatureMatrix skip = b.has_shortcut ? linear(x, b.shortcut).feats : x.feats;
@@ -163,11 +164,16 @@ FeatureMatrix MotionStream::push(uint64_t id, double stamp, std::vector<int32_t>
   }
   mark("motion_net.stem");
   const int reach = temporal_reach(net_.block_kernel_);
+  // The stacked set (and so the kernel map) of each level: down.i's block (level i + 1) and
+  // up.(1 − i)'s (the same level's sites, the skip's, in the same order, now and in every
+  // cached scan) share it; up.2's (level 0) is its own.
+  std::array<std::pair<int, int>, 4> level_sets;
+  level_sets.fill({-1, -1});
   for (size_t i = 0; i < 3; ++i) {
     const MotionNet::Block& b = net_.down_[i];
     const SparseTensor dn = strided_conv(levels[i], net_.down_kernel_, kDownStride, b.conv, relu);
     const PastLayers p = past_of(reach, [i](const Scan& s) -> const Layer& { return s.down[i]; });
-    levels[i + 1] = block(dn, p, b, scan.down[i]);
+    levels[i + 1] = block(dn, p, b, scan.down[i], level_sets[i + 1]);
     mark("motion_net.down." + std::to_string(i));
   }
   SparseTensor y = std::move(levels[3]);
@@ -178,7 +184,7 @@ FeatureMatrix MotionStream::push(uint64_t id, double stamp, std::vector<int32_t>
     const SparseTensor c = concat({&u, &skip});
     u = SparseTensor();
     const PastLayers p = past_of(reach, [i](const Scan& s) -> const Layer& { return s.up[i]; });
-    y = block(c, p, b, scan.up[i]);
+    y = block(c, p, b, scan.up[i], level_sets[2 - i]);
     levels[2 - i].feats = FeatureMatrix();  // the skip is no longer needed
     mark("motion_net.up." + std::to_string(i));
   }
