@@ -10,6 +10,7 @@
 
 #include "insmos/box_filter.hpp"
 #include "insmos/model.hpp"
+#include "insmos/motion_net.hpp"  // check_window
 #include "insmos/network.hpp"
 #include "insmos/refinement.hpp"
 #include "insmos/scan_window.hpp"
@@ -38,10 +39,12 @@ void drop_malformed_boxes(std::vector<Box>& boxes) {
 }
 
 // The model's window with SegmenterConfig::n_scans in place of its length.
-WindowConfig window_config(const SegmenterConfig& c, WindowConfig window) {
+WindowConfig window_config(const SegmenterConfig& c, const Model& model) {
+  WindowConfig window = model.info().window;
   if (c.n_scans) window.n_scans = *c.n_scans;
   if (window.n_scans < 1)
     throw std::invalid_argument("Segmenter: n_scans must be >= 1, got " + std::to_string(window.n_scans));
+  check_window(model.config().motion_net, window.n_scans);  // a causal model's reach (the override too)
   return window;
 }
 
@@ -62,11 +65,12 @@ struct Segmenter::Impl {
         model(c.model_path),
         pool(c.num_threads),
         network(model, &pool),
-        window(window_config(c, model.info().window)),
+        window(window_config(c, model), model.config().motion_net.odometry_voxel()),
         refiner(apply_overrides(c.refinement, model.info().refinement)),
         intensity(c.intensity),
         min_box_score(apply_min_box_score(c.min_box_score, model.info().min_box_score)) {
     network.set_pruning(c.prune);
+    network.set_streaming(c.stream);
   }
 };
 
@@ -75,6 +79,7 @@ Segmenter::~Segmenter() = default;
 
 void Segmenter::reset() {
   impl_->window.clear();
+  impl_->network.reset_stream();
   impl_->refiner.reset();
 }
 
@@ -92,6 +97,7 @@ const MinBoxScore& Segmenter::min_box_score() const { return impl_->min_box_scor
 const ModelInfo& Segmenter::model_info() const { return impl_->model.info(); }
 int Segmenter::n_scans() const { return impl_->window.n_scans(); }
 int Segmenter::num_threads() const { return impl_->pool.size(); }
+bool Segmenter::streams() const { return impl_->network.streams(); }
 
 SegmentationResult Segmenter::process(const PointsXYZI& points, const Eigen::Isometry3d& pose, double stamp) {
   Impl& s = *impl_;
@@ -103,7 +109,7 @@ SegmentationResult Segmenter::process(const PointsXYZI& points, const Eigen::Iso
   PointsXYZI scaled = points;
   IntensityRange intensity = s.intensity;  // committed once the scan is accepted
   if (intensity.normalise(scaled)) result.intensity_divisor_decided = intensity.divisor();
-  const std::vector<uint8_t> valid = s.window.push(scaled, pose, stamp);  // throws before any change
+  const std::vector<uint8_t> valid = s.window.push(scaled, pose, stamp, &s.pool);  // throws before any change
   s.intensity = intensity;
   result.history_reset = s.window.reset_count() != resets;
   if (result.history_reset) s.refiner.reset();
