@@ -11,27 +11,12 @@
 #include <chrono>
 #include <cmath>
 #include <cstdio>
-#include <cstring>
 #include <string>
 #include <vector>
 
 #include "insmos/deskew.hpp"
 #include "insmos/kitti_io.hpp"
-
-namespace {
-
-std::string load_average() {
-  char text[128] = "unknown";
-  if (FILE* f = std::fopen("/proc/loadavg", "r")) {
-    if (!std::fgets(text, sizeof text, f)) std::strcpy(text, "unknown");
-    std::fclose(f);
-  }
-  std::string out(text);
-  while (!out.empty() && out.back() == '\n') out.pop_back();
-  return out;
-}
-
-}  // namespace
+#include "bench_args.hpp"
 
 int main(int argc, char** argv) {
   if (argc < 2 || std::string(argv[1]) == "--help") {
@@ -44,7 +29,7 @@ int main(int argc, char** argv) {
   }
   std::string command;
   for (int k = 0; k < argc; ++k) command += std::string(k ? " " : "") + argv[k];
-  const std::string load_before = load_average();
+  const std::string load_before = insmos::tools::load_average();
 
   const insmos::PointsXYZI points = insmos::read_scan(argv[1]);
   constexpr double kPi = 3.14159265358979323846;
@@ -68,7 +53,7 @@ int main(int argc, char** argv) {
   std::sort(ms.begin(), ms.end());
   std::printf("bench_deskew: %ld points (%zu moved): fastest %.2f ms, median %.2f ms over %d reps\n",
               static_cast<long>(points.rows()), moved, ms.front(), ms[ms.size() / 2], reps);
-  std::printf("load average before: %s; after: %s\ncommand: %s\n", load_before.c_str(), load_average().c_str(),
+  std::printf("load average before: %s; after: %s\ncommand: %s\n", load_before.c_str(), insmos::tools::load_average().c_str(),
               command.c_str());
   return 0;
 }

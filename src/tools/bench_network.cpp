@@ -17,7 +17,7 @@
 #include <cstdlib>
 #include <iostream>
 #include <map>
-#include <sstream>
+#include <optional>
 #include <string>
 #include <thread>
 #include <vector>
@@ -27,29 +27,11 @@
 #include "insmos/network.hpp"
 #include "insmos/scan_window.hpp"
 #include "insmos/nn/thread_pool.hpp"
+#include "bench_args.hpp"
 
 using namespace insmos;
 
 namespace {
-
-std::vector<int> parse_list(const std::string& s) {
-  std::vector<int> out;
-  std::stringstream ss(s);
-  std::string item;
-  while (std::getline(ss, item, ',')) out.push_back(std::stoi(item));
-  return out;
-}
-
-/// "on", "off" or "on,off": MotionNet pruned, unpruned, or both interleaved.
-std::vector<bool> parse_modes(const std::string& s) {
-  std::vector<bool> out;
-  std::stringstream ss(s);
-  std::string item;
-  while (std::getline(ss, item, ','))
-    if (item == "on" || item == "off") out.push_back(item == "on");
-    else throw std::invalid_argument("--prune takes on, off or on,off");
-  return out;
-}
 
 /// A column: "2 thr" (pruned) or "2 full" (the whole window).
 std::string run_label(int run) {
@@ -90,9 +72,16 @@ int main(int argc, char** argv) {
     if (a == "--model") model_path = value();
     else if (a == "--sequence") seq_path = value();
     else if (a == "--scan") scan = std::stoi(value());
-    else if (a == "--threads") threads = parse_list(value());
-    else if (a == "--reps") reps = std::stoi(value());
-    else if (a == "--prune") prune_modes = parse_modes(value());
+    else if (a == "--threads") {
+      const std::optional<std::vector<int>> counts = tools::parse_int_list(value());
+      if (!counts) return usage();
+      threads = *counts;
+    } else if (a == "--reps") reps = std::stoi(value());
+    else if (a == "--prune") {  // MotionNet pruned, unpruned, or both interleaved
+      const std::optional<std::vector<bool>> modes = tools::parse_on_off(value());
+      if (!modes) return usage();
+      prune_modes = *modes;
+    }
     else return usage();
   }
   if (model_path.empty() || seq_path.empty() || threads.empty() || prune_modes.empty() || reps < 1) return usage();

@@ -20,35 +20,20 @@
 #include <thread>
 #include <cstdio>
 #include <cstdlib>
-#include <fstream>
 #include <iostream>
 #include <map>
-#include <sstream>
+#include <optional>
 #include <string>
 #include <vector>
 
 #include "insmos/kitti_io.hpp"
 #include "insmos/model.hpp"
 #include "insmos/segmenter.hpp"
+#include "bench_args.hpp"
 
 using namespace insmos;
 
 namespace {
-
-std::vector<std::string> split(const std::string& s) {
-  std::vector<std::string> out;
-  std::stringstream ss(s);
-  std::string item;
-  while (std::getline(ss, item, ',')) out.push_back(item);
-  return out;
-}
-
-std::string loadavg() {
-  std::ifstream f("/proc/loadavg");
-  std::string a, b, c;
-  f >> a >> b >> c;
-  return a.empty() ? "unknown" : a + " " + b + " " + c;
-}
 
 double quantile(std::vector<double> v, double q) {
   if (v.empty()) return 0;
@@ -95,14 +80,13 @@ int main(int argc, char** argv) {
     if (a == "--sequence") seq_path = value();
     else if (a == "--model") models.push_back(value());
     else if (a == "--stream") {
-      streams.clear();
-      for (const std::string& s : split(value())) {
-        if (s != "on" && s != "off") return usage();
-        streams.push_back(s == "on");
-      }
+      const std::optional<std::vector<bool>> modes = tools::parse_on_off(value());
+      if (!modes) return usage();
+      streams = *modes;
     } else if (a == "--threads") {
-      threads.clear();
-      for (const std::string& s : split(value())) threads.push_back(std::stoi(s));
+      const std::optional<std::vector<int>> counts = tools::parse_int_list(value());
+      if (!counts) return usage();
+      threads = *counts;
     } else if (a == "--first") first = std::stoi(value());
     else if (a == "--last") last = std::stoi(value());
     else if (a == "--from") from = std::stoi(value());
@@ -137,7 +121,7 @@ int main(int argc, char** argv) {
     runs = std::move(kept);
     std::vector<PointsXYZI> scans;
     for (int k = first; k <= last; ++k) scans.push_back(read_scan(seq.scan_path(static_cast<size_t>(k))));
-    const std::string load_before = loadavg();
+    const std::string load_before = tools::load_average();
     for (int k = first; k <= last; ++k)
       for (Run& r : runs) {
         const SegmentationResult res =
@@ -157,7 +141,7 @@ int main(int argc, char** argv) {
       }
     std::printf("sequence %s, scans %d..%d timed (fed from %d), %d cores\n", seq_path.c_str(), from, last, first,
                 static_cast<int>(std::thread::hardware_concurrency()));
-    std::printf("load average before %s, after %s\n", load_before.c_str(), loadavg().c_str());
+    std::printf("load average before %s, after %s\n", load_before.c_str(), tools::load_average().c_str());
     std::printf("command: %s\n\n", command.c_str());
     std::printf("%-28s %15s %15s %15s %15s %15s %15s\n", "ms: median / p90", "window+input", "motion_net", "detector",
                 "fusion", "refinement", "total");

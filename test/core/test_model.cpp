@@ -26,28 +26,7 @@ using json = nlohmann::json;
 using test::TinyModel;
 using test::tiny_config;
 
-class ModelLoader : public ::testing::Test {
- protected:
-  void SetUp() override {
-    dir_ = fs::temp_directory_path() / ("insmos_test_model_" + std::to_string(::getpid()) + "_" +
-                                        ::testing::UnitTest::GetInstance()->current_test_info()->name());
-    fs::remove_all(dir_);
-  }
-  void TearDown() override { fs::remove_all(dir_); }
-
-  /// The ModelError message of loading `path` ("" when it loads).
-  static std::string error_of(const std::string& path) {
-    try {
-      Model m(path);
-    } catch (const ModelError& e) {
-      return e.what();
-    }
-    return "";
-  }
-  fs::path dir_;
-};
-
-#define EXPECT_ERROR_HAS(msg, part) EXPECT_NE((msg).find(part), std::string::npos) << "message: " << (msg)
+class ModelLoader : public test::ModelFileTest {};
 
 TEST_F(ModelLoader, LoadsAValidModelAndFillsTheInfo) {
   TinyModel t;

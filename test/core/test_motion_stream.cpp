@@ -37,26 +37,7 @@ json stream_config() {
   return c;
 }
 
-class StreamModel : public ::testing::Test {
- protected:
-  void SetUp() override {
-    dir_ = fs::temp_directory_path() / ("insmos_test_stream_" + std::to_string(::getpid()) + "_" +
-                                        ::testing::UnitTest::GetInstance()->current_test_info()->name());
-    fs::remove_all(dir_);
-  }
-  void TearDown() override { fs::remove_all(dir_); }
-  static std::string error_of(const std::string& path) {
-    try {
-      Model m(path);
-    } catch (const ModelError& e) {
-      return e.what();
-    }
-    return "";
-  }
-  fs::path dir_;
-};
-
-#define EXPECT_ERROR_HAS(msg, part) EXPECT_NE((msg).find(part), std::string::npos) << "message: " << (msg)
+class StreamModel : public test::ModelFileTest {};
 
 TEST_F(StreamModel, LoaderReadsCausalAndFrameAndChecksThem) {
   {

@@ -1,5 +1,6 @@
 // A tiny valid exported model written from C++ (random weights), for the tests that load one
-// (test_model.cpp breaks it in every way; test_motion_stream.cpp runs a causal one).
+// (test_model.cpp breaks it in every way; test_motion_stream.cpp runs a causal one), and the
+// fixture both use for the files.
 #pragma once
 
 #include <filesystem>
@@ -9,7 +10,9 @@
 #include <string>
 #include <vector>
 
+#include <gtest/gtest.h>
 #include <nlohmann/json.hpp>
+#include <unistd.h>
 
 #include "insmos/model.hpp"
 
@@ -110,6 +113,31 @@ struct TinyModel {
     return (dir / "unit.json").string();
   }
 };
+
+/// A test with a scratch folder of its own for model files (dir_, removed after the test).
+class ModelFileTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    const ::testing::TestInfo* info = ::testing::UnitTest::GetInstance()->current_test_info();
+    dir_ = fs::temp_directory_path() /
+           ("insmos_test_" + std::to_string(::getpid()) + "_" + info->test_suite_name() + "_" + info->name());
+    fs::remove_all(dir_);
+  }
+  void TearDown() override { fs::remove_all(dir_); }
+
+  /// The ModelError message of loading `path` ("" when it loads).
+  static std::string error_of(const std::string& path) {
+    try {
+      Model m(path);
+    } catch (const ModelError& e) {
+      return e.what();
+    }
+    return "";
+  }
+  fs::path dir_;
+};
+
+#define EXPECT_ERROR_HAS(msg, part) EXPECT_NE((msg).find(part), std::string::npos) << "message: " << (msg)
 
 }  // namespace test
 }  // namespace insmos

@@ -187,8 +187,11 @@ def sample_tensors(points: np.ndarray, cells4d: np.ndarray, n_current: int) -> d
 
 
 def window_sample(scans: list[tuple[int, Frame]], motion_cfg: dict) -> dict:
-    """The network input of an unaugmented window [(j, Frame)] (the current scan first)."""
-    points, t = stack_window(aligned(scans))
+    """The network input of an unaugmented window [(j, Frame)] (the current scan first). In the
+    odometry frame the past scans' points are not aligned: only their cells are read (as in the
+    C++ core); the current scan's points, which the detector reads, are the same either way."""
+    odometry = motion_frame(motion_cfg) == "odometry"
+    points, t = stack_window([(j, f.points) for j, f in scans] if odometry else aligned(scans))
     return sample_tensors(points, window_cells(points, t, scans, motion_cfg), len(scans[0][1].points))
 
 
