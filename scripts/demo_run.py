@@ -239,13 +239,14 @@ def main() -> int:
     drops = {k[len("dropped: "):]: v for k, v in diag.items() if k.startswith("dropped: ") and v != "0"}
     latency = {"core": diag.get("latency core total since start (ms, mean/max)"),
                "end to end": diag.get("latency end to end since start (ms, mean/max)")}
+    positions = [frames.index(f) for f in written]  # in the bag: the node keeps skipped scans in the window
     scan_summary = summarize(read_records(out, written), window_of(args.model), expected=n_scans, dropped=drops,
-                             latency={k: v for k, v in latency.items() if v is not None})
+                             latency={k: v for k, v in latency.items() if v is not None}, positions=positions)
     has_labels = seq is not None and any(seq.has_labels(seq.index(f)) for f in written)
     result = evaluate(out, args.sequence) if has_labels else None
     silver = None
     if seq is not None and (seq.dir / "silver_labels").is_dir():
-        full = written[scan_summary["window"] - 1:]
+        full = [f for f, pos in zip(written, positions) if pos >= scan_summary["window"] - 1]
         silver = score_scans(out, seq.dir, "silver_labels", full) if full else None
     summary = dict(scans_in_bag=n_scans, labelled_clouds_received=len(rec.labels),
                    scans_received=diag.get("scans received"), scans_answered=diag.get("scans answered"),

@@ -72,6 +72,12 @@ class Network {
   /// From an already quantised input (the parity tests feed the Python side's).
   NetworkOutput forward(const NetworkInput& input, NetworkTrace* trace = nullptr);
 
+  /// A scan that joins the window without being answered (Segmenter::remember): a streaming
+  /// network computes and caches its MotionNet slice, so that the later scans' windows read it as
+  /// if it had been answered; the windowed pass keeps nothing between scans (the window itself
+  /// holds the scan), so there it does nothing. Call it in stream order, like forward().
+  void remember(const Window& window);
+
   /// On (the default): MotionNet computes only the current scan's sites and what they depend on
   /// (exact pruning, motion_net.hpp); off: every site of the window (for checks and benchmarks).
   void set_pruning(bool on);

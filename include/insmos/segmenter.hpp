@@ -68,6 +68,14 @@ struct SegmentationResult {
   std::vector<std::pair<std::string, double>> network_stages;
 };
 
+/// What Segmenter::remember did with a scan.
+struct RememberedScan {
+  std::size_t invalid_points = 0;  // NaN/Inf or beyond max_range: not in the window
+  bool history_reset = false;      // the stamp went backwards: the window restarted
+  std::optional<float> intensity_divisor_decided;  // as SegmentationResult's
+  double ms = 0;                   // time spent
+};
+
 class Segmenter {
  public:
   /// Loads the model; throws std::runtime_error (a ModelError) naming the file/tensor/field, or
@@ -81,6 +89,14 @@ class Segmenter {
   /// Every point is answered. A stamp that does not increase resets the window and the history.
   /// A non-finite stamp or pose is a std::invalid_argument (the state is then unchanged).
   SegmentationResult process(const PointsXYZI& points, const Eigen::Isometry3d& pose, double stamp);
+
+  /// A scan that is not answered but joins the window, as process() would put it there: a front
+  /// end that cannot keep up with its sensor (the node's `overloaded` scans) remembers the scans
+  /// it skips, so that the scans it answers see the full window the model was trained on, not a
+  /// window with holes. It costs the window's bookkeeping, and for a streaming model the scan's
+  /// MotionNet slice; the detector, the fusion and the refinement do not run, and the
+  /// refinement's history does not see the scan. Same errors and reset rule as process().
+  RememberedScan remember(const PointsXYZI& points, const Eigen::Isometry3d& pose, double stamp);
 
   /// Forget the window and the refinement history.
   void reset();

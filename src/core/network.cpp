@@ -230,6 +230,15 @@ struct Network::Impl {
   NetworkOutput forward_stream(const Window& w, NetworkTrace* trace) {
     NetworkOutput out;
     StageMarks marks(&out.stage_ms, &out.stage_cpu_ms);
+    stream_motion(w, out, marks);
+    if (trace) trace->add_matrix("input.points", w.points.data(), w.n_current, 4);
+    heads(w.points.topRows(w.n_current), out, trace, marks);
+    return out;
+  }
+
+  // MotionNet's part of the streamed pass: the current scan's slice through every layer (cached
+  // by the stream), its logits into out.motion_logits.
+  void stream_motion(const Window& w, NetworkOutput& out, StageMarks& marks) {
     auto t0 = Clock::now();
     if (w.cells.empty() || !w.cells[0] || w.ids.size() != w.offsets.size())
       throw std::invalid_argument("Network::forward: a streamed window needs its scans' ids and odometry cells");
@@ -254,9 +263,6 @@ struct Network::Impl {
     for (int64_t i = 0; i < n; ++i) out.motion_logits.row(i) = logits.row(v.point_to_site[static_cast<size_t>(i)]);
     marks.mark("motion_net.gather+free");
     out.motion_net_ms = ms_since(t1);
-    if (trace) trace->add_matrix("input.points", w.points.data(), n, 4);
-    heads(w.points.topRows(n), out, trace, marks);
-    return out;
   }
 
   // The detector and the fusion on the current scan's points and MotionNet's logits.
@@ -303,14 +309,19 @@ Network::~Network() = default;
 
 NetworkOutput Network::forward(const Window& window) { return forward(window, nullptr); }
 
+namespace {
+// Cells of the wrong frame would run silently with other semantics.
+void check_frame(bool odometry_model, const Window& window, const char* who) {
+  if (odometry_model == window.odometry() || window.scans == 0) return;
+  throw std::invalid_argument(std::string(who) +
+                              (odometry_model ? ": an odometry-frame model needs an odometry window (a ScanWindow "
+                                                "made with MotionNetConfig::odometry_voxel())"
+                                              : ": a sensor-frame model got an odometry window"));
+}
+}  // namespace
+
 NetworkOutput Network::forward(const Window& window, NetworkTrace* trace) {
-  if (impl_->odometry_frame != window.odometry() && window.scans > 0) {
-    // Cells of the wrong frame would run silently with other semantics.
-    throw std::invalid_argument(impl_->odometry_frame
-                                    ? "Network::forward: an odometry-frame model needs an odometry window (a ScanWindow "
-                                      "made with MotionNetConfig::odometry_voxel())"
-                                    : "Network::forward: a sensor-frame model got an odometry window");
-  }
+  check_frame(impl_->odometry_frame, window, "Network::forward");
   if (impl_->stream && impl_->streaming && window.odometry()) return impl_->forward_stream(window, trace);
   const auto t0 = Clock::now();
   const double c0 = process_cpu_ms();
@@ -324,6 +335,14 @@ NetworkOutput Network::forward(const Window& window, NetworkTrace* trace) {
 }
 
 NetworkOutput Network::forward(const NetworkInput& input, NetworkTrace* trace) { return impl_->forward(input, trace); }
+
+void Network::remember(const Window& window) {
+  check_frame(impl_->odometry_frame, window, "Network::remember");
+  if (!(impl_->stream && impl_->streaming && window.odometry())) return;  // the windowed pass keeps nothing
+  NetworkOutput unused;
+  StageMarks marks(nullptr, nullptr);
+  impl_->stream_motion(window, unused, marks);
+}
 
 void Network::set_pruning(bool on) { impl_->prune = on; }
 

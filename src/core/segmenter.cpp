@@ -72,6 +72,25 @@ struct Segmenter::Impl {
     network.set_pruning(c.prune);
     network.set_streaming(c.stream);
   }
+
+  // A scan into the window, as process() and remember() take it.
+  struct Accepted {
+    std::vector<uint8_t> valid;
+    bool history_reset = false;
+    std::optional<float> intensity_divisor_decided;
+  };
+  Accepted accept(const PointsXYZI& points, const Eigen::Isometry3d& pose, double stamp) {
+    Accepted a;
+    const long resets = window.reset_count();
+    PointsXYZI scaled = points;
+    IntensityRange next = intensity;  // committed once the scan is accepted
+    if (next.normalise(scaled)) a.intensity_divisor_decided = next.divisor();
+    a.valid = window.push(scaled, pose, stamp, &pool);  // throws before any change
+    intensity = next;
+    a.history_reset = window.reset_count() != resets;
+    if (a.history_reset) refiner.reset();
+    return a;
+  }
 };
 
 Segmenter::Segmenter(const SegmenterConfig& config) : impl_(std::make_unique<Impl>(config)) {}
@@ -99,20 +118,30 @@ int Segmenter::n_scans() const { return impl_->window.n_scans(); }
 int Segmenter::num_threads() const { return impl_->pool.size(); }
 bool Segmenter::streams() const { return impl_->network.streams(); }
 
+RememberedScan Segmenter::remember(const PointsXYZI& points, const Eigen::Isometry3d& pose, double stamp) {
+  Impl& s = *impl_;
+  const Clock::time_point t0 = Clock::now();
+  const Impl::Accepted a = s.accept(points, pose, stamp);
+  RememberedScan r;
+  r.history_reset = a.history_reset;
+  r.intensity_divisor_decided = a.intensity_divisor_decided;
+  r.invalid_points = static_cast<std::size_t>(std::count(a.valid.begin(), a.valid.end(), uint8_t{0}));
+  // The windowed pass reads the window afresh every scan: nothing else to keep.
+  if (s.network.streams()) s.network.remember(s.window.window(&s.pool));
+  r.ms = ms_since(t0);
+  return r;
+}
+
 SegmentationResult Segmenter::process(const PointsXYZI& points, const Eigen::Isometry3d& pose, double stamp) {
   Impl& s = *impl_;
   const Clock::time_point t0 = Clock::now();
   SegmentationResult result;
 
   // ---- window
-  const long resets = s.window.reset_count();
-  PointsXYZI scaled = points;
-  IntensityRange intensity = s.intensity;  // committed once the scan is accepted
-  if (intensity.normalise(scaled)) result.intensity_divisor_decided = intensity.divisor();
-  const std::vector<uint8_t> valid = s.window.push(scaled, pose, stamp, &s.pool);  // throws before any change
-  s.intensity = intensity;
-  result.history_reset = s.window.reset_count() != resets;
-  if (result.history_reset) s.refiner.reset();
+  const Impl::Accepted accepted = s.accept(points, pose, stamp);
+  const std::vector<uint8_t>& valid = accepted.valid;
+  result.history_reset = accepted.history_reset;
+  result.intensity_divisor_decided = accepted.intensity_divisor_decided;
   const Window window = s.window.window(&s.pool);
   result.window_scans = window.scans;
   const double window_ms = ms_since(t0);

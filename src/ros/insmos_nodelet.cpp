@@ -124,6 +124,7 @@ void InsMOSNodelet::load_model() {
   } catch (const std::exception& e) {
     throw std::runtime_error("cannot load the model ~model = '" + path + "': " + e.what());
   }
+  overrun_kept_ = static_cast<std::size_t>(std::max(0, segmenter_->n_scans() - 1));
   const ModelInfo& info = segmenter_->model_info();
   NODELET_INFO("model '%s' (%s): window of %d scans every %.3f s, decision %s, refinement %s, %d threads, "
                "boxes published from score (Car Pedestrian Cyclist) %s",
@@ -254,8 +255,10 @@ void InsMOSNodelet::queue_job(const CloudConstPtr& cloud) {
   {
     std::lock_guard<std::mutex> lock(jobs_mutex_);
     if (jobs_.size() >= static_cast<std::size_t>(settings_.node.queue_size)) {
-      overrun = std::move(jobs_.front());  // the oldest goes: latency matters more than history
-      jobs_.pop_front();
+      overrun = jobs_.front();  // the oldest goes unanswered: latency matters more than history,
+      jobs_.pop_front();        // but it still joins the window (remember())
+      overrun_.push_back(*overrun);
+      while (overrun_.size() > overrun_kept_) overrun_.pop_front();
     }
     jobs_.push_back(std::move(job));
   }
@@ -263,7 +266,7 @@ void InsMOSNodelet::queue_job(const CloudConstPtr& cloud) {
   if (overrun) {
     drop(ros1::DropReason::kOverloaded, *overrun->cloud,
          "the core is slower than the input; " + std::to_string(settings_.node.queue_size) +
-             " newer scans were waiting (~queue_size)");
+             " newer scans were waiting (~queue_size); it joins the window unanswered");
   }
 }
 
@@ -338,13 +341,16 @@ void InsMOSNodelet::drop(ros1::DropReason reason, const sensor_msgs::PointCloud2
 void InsMOSNodelet::processing_loop() {
   for (;;) {
     Job job;
+    std::deque<Job> overrun;  // all older than `job`: they left jobs_ before it
     {
       std::unique_lock<std::mutex> lock(jobs_mutex_);
       jobs_changed_.wait(lock, [this] { return stopping_ || !jobs_.empty(); });
       if (stopping_) return;
       job = std::move(jobs_.front());
       jobs_.pop_front();
+      overrun.swap(overrun_);
     }
+    for (const Job& o : overrun) contained("remembering an overloaded scan", nullptr, [&] { remember(o); });
     contained("processing", job.cloud.get(), [&] { process(job); });
   }
 }
@@ -362,34 +368,13 @@ void InsMOSNodelet::process(const Job& job) {
   const sensor_msgs::PointCloud2& cloud = *job.cloud;
   ros1::ScanLatency latency;
   latency.tf_wait = ms_between(job.arrived, job.tf_ready);
-  const Clock::time_point start = Clock::now();
-  latency.queue = ms_between(job.tf_ready, start);
-
+  latency.queue = ms_between(job.tf_ready, Clock::now());
   ros1::ConvertedCloud converted;
-  try {
-    converted = ros1::to_points(cloud, {settings_.node.intensity_field, settings_.node.intensity_scale});
-  } catch (const ros1::MalformedCloud& e) {
-    drop(ros1::DropReason::kMalformedCloud, cloud, e.what());
-    return;
-  }
-  if (!converted.has_intensity && !settings_.node.intensity_field.empty() && converted.points.rows() > 0) {
-    NODELET_WARN_ONCE("the clouds have no field '%s' (~intensity_field): intensity 0 is used",
-                      settings_.node.intensity_field.c_str());
-  }
-  const std::size_t clamped = ros1::clamp_intensities(
-      converted.points, {settings_.node.intensity_min, settings_.node.intensity_max});
-  if (clamped > 0) {
-    NODELET_WARN_THROTTLE(10.0, "%zu of %ld intensities (after ~intensity_scale = %g) were outside [%g, %g] "
-                          "(~intensity_min, ~intensity_max) and were clamped (the core takes 0-1, 0-255 and 0-65535 "
-                          "sensors): check ~intensity_scale", clamped, static_cast<long>(converted.points.rows()),
-                          settings_.node.intensity_scale, settings_.node.intensity_min, settings_.node.intensity_max);
-  }
-  const Clock::time_point converted_at = Clock::now();
-  latency.convert = ms_between(start, converted_at);
   ros1::ScanSummary summary;
-  if (settings_.node.deskew && converted.points.rows() > 0) {
-    deskew_points(job, converted.points, summary);
-    latency.deskew = ms_between(converted_at, Clock::now());
+  std::string malformed;
+  if (!prepare(job, converted, summary, latency, malformed)) {
+    drop(ros1::DropReason::kMalformedCloud, cloud, malformed);
+    return;
   }
 
   // An empty cloud is answered with empty outputs; it does not enter the window.
@@ -407,15 +392,7 @@ void InsMOSNodelet::process(const Job& job) {
       return;
     }
   }
-  if (result.history_reset) {
-    NODELET_INFO("stamp %.3f does not follow the previous scan's: the window and the refinement "
-                 "history restarted", cloud.header.stamp.toSec());
-  }
-  if (result.intensity_divisor_decided && *result.intensity_divisor_decided != 1.0f) {
-    NODELET_WARN("the intensities run up to %g (the model reads [0, 1]): divided by %g from now on; set "
-                 "~intensity_scale to silence this", *result.intensity_divisor_decided,
-                 *result.intensity_divisor_decided);
-  }
+  report_window_events(result.history_reset, result.intensity_divisor_decided, cloud.header.stamp.toSec());
   latency.core = result.timings;
 
   const Clock::time_point publish_start = Clock::now();
@@ -426,7 +403,6 @@ void InsMOSNodelet::process(const Job& job) {
 
   summary.points = n;
   summary.invalid_points = result.invalid_points;
-  summary.clamped_intensities = clamped;
   summary.moving_points = static_cast<std::size_t>(std::count_if(result.moving.begin(), result.moving.end(), [](std::uint8_t m) { return m != 0; }));
   summary.boxes = result.boxes.size();
   summary.moving_boxes = static_cast<std::size_t>(
@@ -435,6 +411,68 @@ void InsMOSNodelet::process(const Job& job) {
   summary.boxes_below_min_score = result.boxes_below_min_score;
   summary.history_reset = result.history_reset;
   stats_.answered(latency, summary);
+}
+
+void InsMOSNodelet::remember(const Job& job) {
+  const sensor_msgs::PointCloud2& cloud = *job.cloud;
+  ros1::ConvertedCloud converted;
+  ros1::ScanSummary summary;
+  ros1::ScanLatency latency;
+  std::string malformed;
+  // Counted as `overloaded` already; a malformed or empty cloud never enters the window.
+  if (!prepare(job, converted, summary, latency, malformed) || converted.points.rows() == 0) return;
+  try {
+    const RememberedScan r = segmenter_->remember(converted.points, job.pose, cloud.header.stamp.toSec());
+    report_window_events(r.history_reset, r.intensity_divisor_decided, cloud.header.stamp.toSec());
+    stats_.kept_in_window(r.history_reset);
+  } catch (const std::exception& e) {
+    NODELET_WARN_THROTTLE(1.0, "an overloaded scan (stamp %.3f) could not join the window: %s",
+                          cloud.header.stamp.toSec(), e.what());
+  }
+}
+
+void InsMOSNodelet::report_window_events(bool history_reset, const std::optional<float>& intensity_divisor,
+                                         double stamp) {
+  if (history_reset) {
+    NODELET_INFO("stamp %.3f does not follow the previous scan's: the window and the refinement "
+                 "history restarted", stamp);
+  }
+  if (intensity_divisor && *intensity_divisor != 1.0f) {
+    NODELET_WARN("the intensities run up to %g (the model reads [0, 1]): divided by %g from now on; set "
+                 "~intensity_scale to silence this", *intensity_divisor, *intensity_divisor);
+  }
+}
+
+bool InsMOSNodelet::prepare(const Job& job, ros1::ConvertedCloud& converted, ros1::ScanSummary& summary,
+                            ros1::ScanLatency& latency, std::string& why) {
+  const sensor_msgs::PointCloud2& cloud = *job.cloud;
+  const Clock::time_point start = Clock::now();
+  try {
+    converted = ros1::to_points(cloud, {settings_.node.intensity_field, settings_.node.intensity_scale});
+  } catch (const ros1::MalformedCloud& e) {
+    why = e.what();
+    return false;
+  }
+  if (!converted.has_intensity && !settings_.node.intensity_field.empty() && converted.points.rows() > 0) {
+    NODELET_WARN_ONCE("the clouds have no field '%s' (~intensity_field): intensity 0 is used",
+                      settings_.node.intensity_field.c_str());
+  }
+  const std::size_t clamped = ros1::clamp_intensities(
+      converted.points, {settings_.node.intensity_min, settings_.node.intensity_max});
+  if (clamped > 0) {
+    NODELET_WARN_THROTTLE(10.0, "%zu of %ld intensities (after ~intensity_scale = %g) were outside [%g, %g] "
+                          "(~intensity_min, ~intensity_max) and were clamped (the core takes 0-1, 0-255 and 0-65535 "
+                          "sensors): check ~intensity_scale", clamped, static_cast<long>(converted.points.rows()),
+                          settings_.node.intensity_scale, settings_.node.intensity_min, settings_.node.intensity_max);
+  }
+  summary.clamped_intensities = clamped;
+  const Clock::time_point converted_at = Clock::now();
+  latency.convert = ms_between(start, converted_at);
+  if (settings_.node.deskew && converted.points.rows() > 0) {
+    deskew_points(job, converted.points, summary);
+    latency.deskew = ms_between(converted_at, Clock::now());
+  }
+  return true;
 }
 
 void InsMOSNodelet::deskew_points(const Job& job, PointsXYZI& points, ros1::ScanSummary& summary) {

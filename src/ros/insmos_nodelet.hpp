@@ -90,6 +90,16 @@ class InsMOSNodelet : public nodelet::Nodelet {
 
   void processing_loop();
   void process(const Job& job);
+  // An `overloaded` scan (counted dropped already) joins the window unanswered
+  // (Segmenter::remember), so that the next scans answered see the full window the model was
+  // trained on instead of one with holes (docs/ROS.md, "When the core cannot keep up").
+  void remember(const Job& job);
+  // A job's points as the core takes them: converted (false with the reason in `why` when the
+  // cloud is malformed), intensities clamped, de-skewed when ~deskew is on.
+  bool prepare(const Job& job, ros1::ConvertedCloud& converted, ros1::ScanSummary& summary,
+               ros1::ScanLatency& latency, std::string& why);
+  // Says once what the window's reset and the intensity range decision mean.
+  void report_window_events(bool history_reset, const std::optional<float>& intensity_divisor, double stamp);
   // ~deskew: every point moved to the sensor frame at the stamp (insmos/deskew.hpp). When the
   // times or the tf of the sweep's ends are missing, the points stay as they are and `summary`
   // says why (warned, throttled, and counted in the diagnostics).
@@ -129,6 +139,10 @@ class InsMOSNodelet : public nodelet::Nodelet {
   std::mutex jobs_mutex_;
   std::condition_variable jobs_changed_;
   std::deque<Job> jobs_;
+  // `overloaded` scans waiting to join the window (remember()), oldest first; only the last
+  // n_scans - 1 can reach the window of the next scan answered, so no more are kept.
+  std::deque<Job> overrun_;
+  std::size_t overrun_kept_ = 0;
   bool stopping_ = false;
   std::thread processing_thread_;  // last: started after everything it uses exists
 };

@@ -53,6 +53,12 @@ void ScanStats::dropped(DropReason reason) {
   ++period_dropped_;
 }
 
+void ScanStats::kept_in_window(bool history_reset) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  ++kept_in_window_;
+  history_resets_ += history_reset;
+}
+
 void ScanStats::answered(const ScanLatency& latency, const ScanSummary& summary) {
   std::lock_guard<std::mutex> lock(mutex_);
   ++answered_;
@@ -101,6 +107,7 @@ void ScanStats::report(diagnostic_updater::DiagnosticStatusWrapper& status) {
   for (std::size_t k = 0; k < kReasons; ++k) {
     status.add(std::string("dropped: ") + reason_name(static_cast<DropReason>(k)), dropped_[k]);
   }
+  status.add("overloaded scans kept in the window", kept_in_window_);
   status.add("history resets", history_resets_);
   status.add("intensities clamped", clamped_intensities_);
   status.add("scans deskewed", deskewed_);
@@ -137,6 +144,10 @@ std::uint64_t ScanStats::received_count() const {
 std::uint64_t ScanStats::answered_count() const {
   std::lock_guard<std::mutex> lock(mutex_);
   return answered_;
+}
+std::uint64_t ScanStats::kept_in_window_count() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  return kept_in_window_;
 }
 std::uint64_t ScanStats::dropped_count(DropReason reason) const {
   std::lock_guard<std::mutex> lock(mutex_);

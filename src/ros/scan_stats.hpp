@@ -66,6 +66,9 @@ class ScanStats {
   void received();
   void dropped(DropReason reason);
   void answered(const ScanLatency& latency, const ScanSummary& summary);
+  /// An `overloaded` scan (already counted dropped) that joined the window unanswered
+  /// (Segmenter::remember), so that the scans answered after it see a full window.
+  void kept_in_window(bool history_reset);
 
   /// Fills a diagnostic status (counts since start, rates and mean/max latencies since the
   /// previous report) and starts a new report period.
@@ -73,6 +76,7 @@ class ScanStats {
 
   std::uint64_t received_count() const;
   std::uint64_t answered_count() const;
+  std::uint64_t kept_in_window_count() const;
   std::uint64_t dropped_count(DropReason reason) const;
 
  private:
@@ -88,7 +92,7 @@ class ScanStats {
   static constexpr std::size_t kSkips = static_cast<std::size_t>(DeskewSkip::kCount);
 
   mutable std::mutex mutex_;
-  std::uint64_t received_ = 0, answered_ = 0, history_resets_ = 0, clamped_intensities_ = 0;
+  std::uint64_t received_ = 0, answered_ = 0, kept_in_window_ = 0, history_resets_ = 0, clamped_intensities_ = 0;
   std::array<std::uint64_t, kReasons> dropped_{};
   std::uint64_t deskewed_ = 0, points_without_time_ = 0;
   std::array<std::uint64_t, kSkips> deskew_skipped_{};

@@ -11,7 +11,7 @@
 //   insmos_offline --model models/X.json --sequence SEQDIR --out OUTDIR [--threads N]
 //                  [--first A] [--last B] [--no-refine] [--no-prune] [--no-stream] [--network-out NET] [--n-scans N]
 //                  [--refinement NAME=VALUE]... [--min-box-score CLASS=VALUE]...
-//                  [--progress-every K] [--quiet]
+//                  [--answer-every K] [--progress-every K] [--quiet]
 //
 // Exit codes: 0 done, 1 failure while running, 2 bad arguments, model or sequence.
 #include <unistd.h>
@@ -44,7 +44,7 @@ const char* kUsage =
     "usage: insmos_offline --model NAME.json --sequence SEQDIR --out OUTDIR [--threads N]\n"
     "                      [--first A] [--last B] [--no-refine] [--no-prune] [--no-stream] [--network-out NET]\n"
     "                      [--n-scans N] [--refinement NAME=VALUE]... [--min-box-score CLASS=VALUE]...\n"
-    "                      [--progress-every K] [--quiet]\n"
+    "                      [--answer-every K] [--progress-every K] [--quiet]\n"
     "\n"
     "Runs the InsMOS C++ core over the scans A..B (default: all) of a SemanticKITTI-layout\n"
     "sequence folder (velodyne/, poses.txt [+ calib.txt], times.txt) and writes\n"
@@ -66,6 +66,9 @@ const char* kUsage =
     "  --min-box-score CLASS=VALUE\n"
     "                      write only boxes of CLASS (Car, Pedestrian, Cyclist) scoring at least\n"
     "                      VALUE in [0, 1], over the model's detector.min_box_score (CLASS=0: all)\n"
+    "  --answer-every K    answer only scans A, A+K, A+2K, ...; the others join the window\n"
+    "                      unanswered (Segmenter::remember), as in the node when it cannot keep\n"
+    "                      up with its sensor; only the answered scans are written (default 1)\n"
     "  --progress-every K  without a terminal, a progress line every K scans (default 10)\n"
     "  --quiet             no progress output\n";
 
@@ -84,6 +87,7 @@ struct Args {
   std::optional<int> n_scans;
   RefinementOverrides refinement;
   MinBoxScoreOverrides min_box_score;
+  int answer_every = 1;
   int progress_every = 10;
   bool quiet = false;
 };
@@ -167,6 +171,9 @@ Args parse_args(int argc, char** argv) {
       } catch (const std::invalid_argument& e) {
         throw UsageError(std::string("--min-box-score ") + e.what());
       }
+    } else if (arg == "--answer-every") {
+      a.answer_every = static_cast<int>(parse_long(arg, value()));
+      if (a.answer_every < 1) throw UsageError("--answer-every must be >= 1");
     } else if (arg == "--progress-every") {
       a.progress_every = static_cast<int>(parse_long(arg, value()));
       if (a.progress_every < 1) throw UsageError("--progress-every must be >= 1");
@@ -270,7 +277,8 @@ int run(const Args& args) {
   }
 
   // ---- the scans
-  const std::size_t total = last >= first ? static_cast<std::size_t>(last - first + 1) : 0;
+  const std::size_t total =
+      last >= first ? static_cast<std::size_t>((last - first) / args.answer_every + 1) : 0;  // answered
   Progress progress(total, args.progress_every, args.quiet, seq.dir.filename().string());
   nlohmann::ordered_json scans = nlohmann::ordered_json::array();
   std::vector<double> window_ms, motion_ms, detector_ms, fusion_ms, network_ms, refinement_ms, total_ms, read_ms;
@@ -280,6 +288,10 @@ int run(const Args& args) {
     const auto t_read = std::chrono::steady_clock::now();
     const PointsXYZI points = read_scan(seq.scan_path(k));
     read_ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t_read).count());
+    if ((i - first) % args.answer_every != 0) {
+      segmenter->remember(points, seq.pose(k), seq.time(k));
+      continue;
+    }
     const SegmentationResult r = segmenter->process(points, seq.pose(k), seq.time(k));
     if (r.intensity_divisor_decided && *r.intensity_divisor_decided != 1.0f)
       std::cerr << "insmos_offline: the intensities run up to " << *r.intensity_divisor_decided
@@ -326,6 +338,7 @@ int run(const Args& args) {
                             {"model", args.model},
                             {"sequence", args.sequence},
                             {"refine", args.refine},
+                            {"answer_every", args.answer_every},
                             {"threads", segmenter->num_threads()},
                             {"n_scans", segmenter->n_scans()},
                             {"scans", scans},

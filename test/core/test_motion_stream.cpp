@@ -200,6 +200,50 @@ TEST_F(StreamModel, SegmenterStreamsByDefaultWithTheLabelsOfTheWindowedPass) {
   }
 }
 
+// A front end that skips scans (the node when it cannot keep up) remembers them: the scans it
+// answers then get the network output of a run that answered every scan (the same window; a
+// streaming model has the remembered scans' slices), bit for bit, while skipping them outright
+// leaves holes in the window that change the output. For a streaming and a windowed model.
+TEST_F(StreamModel, ARememberedScanJoinsTheWindowAsIfItHadBeenAnswered) {
+  json windowed_config = test::tiny_config();
+  windowed_config["window"]["n_scans"] = 5;
+  for (const json& config : {stream_config(), windowed_config}) {
+    SegmenterConfig c;
+    c.model_path = TinyModel(config).write(dir_);
+    c.num_threads = 2;
+    Segmenter every(c), remembering(c), skipping(c);
+    int compared = 0, differ_when_skipped = 0;
+    for (int k = 0; k < 20; ++k) {
+      const Eigen::Isometry3d pose = Scene::pose(k);
+      const PointsXYZI pts = Scene::scan(k, pose);
+      const SegmentationResult a = every.process(pts, pose, 0.1 * k);
+      if (k % 3 != 0) {  // answered one scan in three
+        const RememberedScan r = remembering.remember(pts, pose, 0.1 * k);
+        EXPECT_FALSE(r.history_reset);
+        EXPECT_EQ(r.invalid_points, a.invalid_points);
+        continue;
+      }
+      const SegmentationResult b = remembering.process(pts, pose, 0.1 * k);
+      const SegmentationResult skipped = skipping.process(pts, pose, 0.1 * k);
+      EXPECT_EQ(b.window_scans, a.window_scans) << "scan " << k;
+      EXPECT_EQ(b.probability, a.probability) << "scan " << k;
+      EXPECT_EQ(b.network_moving, a.network_moving) << "scan " << k;
+      differ_when_skipped += skipped.probability != a.probability;
+      ++compared;
+    }
+    EXPECT_EQ(compared, 7);
+    EXPECT_GE(differ_when_skipped, 5) << "the holes should change the network's output";
+    // remember() takes a scan as process() does: a bad stamp is an error and changes nothing
+    EXPECT_THROW(remembering.remember(Scene::scan(20, Scene::pose(20)), Scene::pose(20), std::nan("")),
+                 std::invalid_argument);
+    const Eigen::Isometry3d pose = Scene::pose(20);
+    EXPECT_EQ(remembering.process(Scene::scan(20, pose), pose, 2.0).probability,
+              every.process(Scene::scan(20, pose), pose, 2.0).probability);
+    // a stamp that goes back resets the window, as in process()
+    EXPECT_TRUE(remembering.remember(Scene::scan(21, pose), pose, 1.0).history_reset);
+  }
+}
+
 TEST_F(StreamModel, AWindowOfTheWrongFrameIsAnError) {
   const Model m(TinyModel(stream_config()).write(dir_));
   ThreadPool pool(1);

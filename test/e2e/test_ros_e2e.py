@@ -196,7 +196,8 @@ def test_standalone_tf_gaps_and_malformed_clouds_are_counted(ros, ros_env, sim_d
 
 def test_burst_faster_than_the_node_is_accounted_for(ros, ros_env, sim_data):
     """Scans every 20 ms with room for one waiting scan: whatever the core's speed, every scan is
-    answered or dropped as overloaded, and nothing is left pending."""
+    answered or dropped as overloaded, and nothing is left pending; the overloaded scans still join
+    the window (Segmenter::remember), as many as the window can use."""
     bag = kitti_to_bag(ros_env, sim_data, "plain")
     start_insmos(ros, sim_data, standalone=True, queue_size=1)
     result = play(ros, bag, "player", "--burst", "0.02")
@@ -207,6 +208,9 @@ def test_burst_faster_than_the_node_is_accounted_for(ros, ros_env, sim_data):
     assert count(result, "scans answered") == answered >= 1
     assert count(result, "dropped: overloaded") == count(result, "scans dropped") == 12 - answered
     assert result["scans"][-1]["answer"], "the newest scan is never the one dropped"
+    kept = count(result, "overloaded scans kept in the window")
+    print(f"burst: {kept} overloaded scans kept in the window")
+    assert (kept > 0) == (answered < 12) and kept <= 12 - answered
 
 
 def test_looped_bag_restarts_the_history(ros, ros_env, sim_data):

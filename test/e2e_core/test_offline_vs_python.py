@@ -60,17 +60,23 @@ def compare(cpp: Path, py: Path, scans: list[str]) -> dict:
 
 
 @pytest.mark.slow  # a PyTorch run over 10 scans: 1-3 min on 2 shared cores
-@pytest.mark.parametrize("refine,model_key", [(True, "lively"), (False, "lively"), (True, "lively_threshold"),
-                                              (True, "lively_min_box_score"), (True, "lively_stream")],
-                         ids=["refine", "no-refine", "threshold-decision", "min-box-score", "stream"])
-def test_offline_matches_train_py_predict(offline_bin, core_data, tmp_path, refine, model_key):
+@pytest.mark.parametrize("refine,model_key,answer_every",
+                         [(True, "lively", 1), (False, "lively", 1), (True, "lively_threshold", 1),
+                          (True, "lively_min_box_score", 1), (True, "lively_stream", 1), (True, "lively", 3),
+                          (True, "lively_stream", 3)],
+                         ids=["refine", "no-refine", "threshold-decision", "min-box-score", "stream",
+                              "answer-every-3", "stream-answer-every-3"])
+def test_offline_matches_train_py_predict(offline_bin, core_data, tmp_path, refine, model_key, answer_every):
+    """answer-every: one scan in 3 answered, the others remembered (Segmenter::remember), as the
+    node does when it cannot keep up; the C++ stream computes the remembered scans' slices."""
     seq, model = core_data["sequence"], core_data[model_key]
-    flag = [] if refine else ["--no-refine"]
+    flag = ([] if refine else ["--no-refine"]) + ["--answer-every", answer_every]
     run_checked([offline_bin, "--model", model, "--sequence", seq, "--out", tmp_path / "cpp", "--threads", "2",
                  "--quiet", *flag], timeout=900)
     run_checked(TRAIN + ["predict", "--model", model, "--sequence", seq, "--out", tmp_path / "py", "--threads", "2",
                          "--quiet", *flag], timeout=1800)
-    scans = sorted(p.stem for p in (seq / "velodyne").glob("*.bin"))
+    scans = sorted(p.stem for p in (seq / "velodyne").glob("*.bin"))[::answer_every]
+    assert sorted(p.stem for p in (tmp_path / "cpp" / "predictions").glob("*.label")) == scans
     r = compare(tmp_path / "cpp", tmp_path / "py", scans)
     print(f"\nrefine={refine}: labels agree on {r['agreement']:.6%} of {r['points']} points; {r['boxes']} boxes "
           f"({r['moving_boxes']} moving); worst centre {r['centre']:.2e} m, size {r['size']:.2e} m, "

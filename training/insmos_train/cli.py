@@ -127,7 +127,8 @@ def _predict(args) -> int:
 
     summary = predict_sequence(args.model, args.sequence, args.out, refine=not args.no_refine, first=args.first,
                                last=args.last, device=args.device, threads=args.threads, progress=not args.quiet,
-                               min_box_score=_class_values(args.min_box_score, "--min-box-score"))
+                               min_box_score=_class_values(args.min_box_score, "--min-box-score"),
+                               answer_every=args.answer_every)
     print(f"wrote {len(summary['scans'])} scans to {args.out}; median {summary['median_total_ms']:.1f} ms a scan")
     return 0
 
@@ -306,6 +307,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--min-box-score", action="append", default=[], metavar="CLASS=VALUE",
                    help="answer only boxes of CLASS (Car, Pedestrian, Cyclist) scoring at least VALUE, over the "
                         "model's detector.min_box_score (repeatable; CLASS=0 answers every box of the class)")
+    r.add_argument("--answer-every", type=int, default=1, metavar="K",
+                   help="answer only scans FIRST, FIRST+K, ...; the others join the window unanswered, as in the node "
+                        "when it cannot keep up with its sensor (only the answered scans are written)")
     r.set_defaults(run=_predict)
 
     x = sub.add_parser("export", help="checkpoint -> NAME.json + NAME.safetensors [+ parity fixtures]")

@@ -87,20 +87,29 @@ def _stats(values) -> dict:
 
 
 def summarize(records: list[ScanRecord], window: int, expected: int | None = None, dropped: dict | None = None,
-              latency: dict | None = None) -> dict:
-    """The summary of answered scans in the order they were answered. ``window``: the model's N
-    (the first N - 1 answered scans are its warm-up); ``expected``: scans there were (in the bag, in
-    the sequence); ``dropped``: reason -> count (the node's diagnostics); ``latency``: name -> the
-    node's "mean / max" text, for runs that did not time every scan."""
+              latency: dict | None = None, positions: list[int] | None = None) -> dict:
+    """The summary of answered scans in the order they were answered. ``window``: the model's N;
+    ``positions``: each answered scan's index in the input (the bag, the sequence; default: every
+    scan answered, 0, 1, 2, ...): those before N - 1 are the warm-up (a node that skips scans it
+    cannot keep up with still puts them in the window, so its window is full from the input's scan
+    N - 1 on); ``expected``: scans there were; ``dropped``: reason -> count (the node's
+    diagnostics); ``latency``: name -> the node's "mean / max" text, for runs that did not time
+    every scan."""
     warm = max(int(window) - 1, 0)
+    positions = list(range(len(records))) if positions is None else [int(p) for p in positions]
+    if len(positions) != len(records):
+        raise ValueError(f"summarize: {len(positions)} positions for {len(records)} answered scans")
+    warmup = [r for r, p in zip(records, positions) if p < warm]
+    full = [r for r, p in zip(records, positions) if p >= warm]
     timed = [r.ms for r in records if r.ms is not None]
     classes = {name: _stats([r.boxes.get(name, 0) for r in records]) for name in CLASS_NAMES}
     return dict(
-        scans=len(records), expected=expected, window=int(window), warmup_scans=min(warm, len(records)),
+        scans=len(records), expected=expected, window=int(window), warmup_scans=len(warmup),
+        every_scan_answered=positions == list(range(len(records))),
         dropped=dict(dropped or {}),
         points=_stats([r.points for r in records]),
-        share_warmup=_stats([r.share for r in records[:warm]]),
-        share_full=_stats([r.share for r in records[warm:]]),
+        share_warmup=_stats([r.share for r in warmup]),
+        share_full=_stats([r.share for r in full]),
         boxes=classes if any(r.boxes for r in records) else {},
         moving_boxes=_stats([r.moving_boxes for r in records]),
         ms=_stats(timed) if len(timed) == len(records) and timed else None,
@@ -128,9 +137,15 @@ def format_summary(summary: dict) -> str:
     lines = [f"scans: {expected if expected is not None else '?'} expected, {n} answered, {dropped} dropped"
              + (f" ({reasons})" if reasons else "")
              + (f"; points a scan: median {summary['points']['median']:.0f}" if summary["points"].get("n") else "")]
-    lines.append(f"moving share, warm-up (first {warm} answered scans, window not yet full of N = "
+    if summary.get("every_scan_answered", True):
+        warm_text, full_text = f"first {warm} answered scans", f"scans {warm}..{n - 1}"
+    else:  # the node skipped scans: the window is full from the input's scan N - 1 on
+        first = max(summary["window"] - 1, 0)
+        warm_text = f"{warm} answered of the input's first {first} scans"
+        full_text = f"{n - warm} answered from the input's scan {first} on"
+    lines.append(f"moving share, warm-up ({warm_text}, window not yet full of N = "
                  f"{summary['window']}): {_pct(summary['share_warmup'])}")
-    lines.append(f"moving share, full window (scans {warm}..{n - 1}): {_pct(summary['share_full'])}")
+    lines.append(f"moving share, full window ({full_text}): {_pct(summary['share_full'])}")
     if summary["boxes"]:
         lines.append("boxes a scan (median / p90): " + ", ".join(f"{name} {_count(s)}" for name, s in summary["boxes"].items())
                      + f"; moving {_count(summary['moving_boxes'])}")

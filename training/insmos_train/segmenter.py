@@ -79,9 +79,9 @@ class Segmenter:
         self.window = ScanWindow(self.window.n_scans, self.window.delta_t, self.window.max_range)
         self.refiner.reset()
 
-    @torch.no_grad()
-    def process(self, points: np.ndarray, pose: np.ndarray, stamp: float) -> Result:
-        t0 = time.perf_counter()
+    def _accept(self, points: np.ndarray, pose: np.ndarray, stamp: float):
+        """The scan into the window, as process() and remember() take it: (normalised points,
+        per-point validity, whether this scan decided the intensity range)."""
         resets = self.window.resets
         intensity = copy.copy(self.intensity)  # kept once the scan is accepted
         points, decided = intensity.normalise(np.asarray(points, np.float32))
@@ -89,6 +89,21 @@ class Segmenter:
         self.intensity = intensity
         if self.window.resets != resets:
             self.refiner.reset()
+        return points, valid, decided
+
+    def remember(self, points: np.ndarray, pose: np.ndarray, stamp: float) -> np.ndarray:
+        """A scan that joins the window without being answered, as ``insmos::Segmenter::remember``:
+        a front end that skips scans it cannot keep up with remembers them, so that the scans it
+        answers see the full window the model was trained on. No network pass (this reference
+        recomputes the window every scan; the C++ core's stream computes the scan's MotionNet
+        slice), and the refinement's history does not see the scan. Returns the per-point validity."""
+        return self._accept(points, pose, stamp)[1]
+
+    @torch.no_grad()
+    def process(self, points: np.ndarray, pose: np.ndarray, stamp: float) -> Result:
+        t0 = time.perf_counter()
+        points, valid, decided = self._accept(points, pose, stamp)
+        intensity = self.intensity
         scans = self.window.scans()
         sample = window_sample(scans, self.cfg["motion_net"])
         batch = collate([sample], self.device)

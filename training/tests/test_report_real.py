@@ -32,6 +32,12 @@ def test_summary_splits_warmup_and_full_windows():
     records[0].ms = None
     assert "latency a scan (ms)" not in format_summary(summarize(records, 3, latency={"core": "5.0 / 9.0"}))
     assert "latency a scan, core (ms, mean / max): 5.0 / 9.0" in format_summary(summarize(records, 3, latency={"core": "5.0 / 9.0"}))
+    # a node that skipped scans 1 and 3 (kept in its window): the split is by position in the input
+    skipped = summarize(records[:4], window=3, expected=6, dropped={"overloaded": 2}, positions=[0, 2, 4, 5])
+    assert skipped["share_warmup"]["n"] == 1 and skipped["share_full"]["n"] == 3
+    text = format_summary(skipped)
+    assert "warm-up (1 answered of the input's first 2 scans" in text
+    assert "full window (3 answered from the input's scan 2 on)" in text
 
 
 def test_score_scans_skips_unsure_points_and_counts_false_moving(tmp_path):

@@ -229,3 +229,27 @@ def test_augmented_odometry_cells_move_with_the_augmented_points(sim_vlp16, stre
     assert np.mean((cells[:n, :3] == expected).all(1)) > 0.999  # float32 rounding of the moved points aside
     plain = window_cells(points, t, scans, cfg)
     assert np.mean((cells[:n, :3] == plain[:n, :3]).all(1)) < 0.5  # it did move them
+
+
+@pytest.mark.parametrize("name", ["tiny", "tiny-stream"])
+def test_a_remembered_scan_joins_the_window_as_if_it_had_been_answered(sim_vlp16, name):
+    """Segmenter.remember (the node's overloaded scans): the scans answered then see the window of
+    a run that answered every scan, so the network gives the same output; skipping the scans
+    instead leaves holes in the window, and the output changes (insmos::Segmenter::remember and
+    test_motion_stream.cpp's C++ twin)."""
+    model = _random_model(load_config(name), 11)
+    seq = Sequence(sim_vlp16)
+    every, remembering, skipping = (Segmenter(model, refine=False) for _ in range(3))
+    compared = differ = 0
+    for i in range(7):
+        scan, pose, stamp = seq.scan(i), seq.pose(i), seq.time(i)
+        a = every.process(scan, pose, stamp)
+        if i % 3:
+            assert np.array_equal(remembering.remember(scan, pose, stamp), a.valid)
+            continue
+        b, c = remembering.process(scan, pose, stamp), skipping.process(scan, pose, stamp)
+        assert b.window_scans == a.window_scans
+        assert np.array_equal(b.head_probability, a.head_probability), f"scan {i}"
+        differ += not np.array_equal(c.head_probability, a.head_probability)
+        compared += 1
+    assert compared == 3 and differ == 2  # scan 0 has no past to miss
