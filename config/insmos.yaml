@@ -10,7 +10,7 @@ num_threads: 2              # threads of the core; results do not depend on it
 refine: true                # instance-based refinement (paper Alg. 1)
 deskew: false               # move each point to the stamp with its time field (time/t/timestamp) and tf (docs/ROS.md §1)
 tf_timeout: 0.5             # s (wall clock) a scan may wait for its tf before it is dropped
-queue_size: 5               # scans waiting for the core, oldest dropped first (for tf: max(queue_size, 10))
+queue_size: 5               # scans waiting for the core; the newest is answered, the older join the window unanswered (for tf: max(queue_size, 10))
 diagnostic_period: 1.0      # s between /diagnostics
 # marker_view_distance: 60.0  # m, rviz camera to sensor the marker text is sized for (config/insmos.rviz's)
 

@@ -340,17 +340,31 @@ void InsMOSNodelet::drop(ros1::DropReason reason, const sensor_msgs::PointCloud2
 // ---------------------------------------------------------------- processing thread
 void InsMOSNodelet::processing_loop() {
   for (;;) {
+    // The newest waiting scan is answered (the freshest labels, the least latency); the older
+    // ones join the window unanswered, so that it is full (remember()).
     Job job;
-    std::deque<Job> overrun;  // all older than `job`: they left jobs_ before it
+    std::deque<Job> older;  // oldest first, all older than `job`
+    std::size_t skipped = 0;  // of them, taken from jobs_ here (the rest overflowed queue_size)
     {
       std::unique_lock<std::mutex> lock(jobs_mutex_);
       jobs_changed_.wait(lock, [this] { return stopping_ || !jobs_.empty(); });
       if (stopping_) return;
+      older.swap(overrun_);
+      for (; jobs_.size() > 1; ++skipped) {
+        older.push_back(std::move(jobs_.front()));
+        jobs_.pop_front();
+      }
       job = std::move(jobs_.front());
       jobs_.pop_front();
-      overrun.swap(overrun_);
     }
-    for (const Job& o : overrun) contained("remembering an overloaded scan", nullptr, [&] { remember(o); });
+    for (std::size_t k = older.size() - skipped; k < older.size(); ++k) {
+      drop(ros1::DropReason::kOverloaded, *older[k].cloud,
+           "a newer scan was waiting: the newest is answered, this one joins the window unanswered");
+    }
+    // only the last N - 1 can reach the window of `job`
+    const std::size_t first = older.size() > overrun_kept_ ? older.size() - overrun_kept_ : 0;
+    for (std::size_t k = first; k < older.size(); ++k)
+      contained("remembering an overloaded scan", nullptr, [&] { remember(older[k]); });
     contained("processing", job.cloud.get(), [&] { process(job); });
   }
 }

@@ -25,7 +25,7 @@ enum class DropReason {
   kTfTooOld,        // stamp older than the tf buffer (MessageFilter: OutTheBack)
   kTfLookupFailed,  // MessageFilter said ready but lookupTransform threw
   kMalformedCloud,  // unreadable layout, or an empty frame_id
-  kOverloaded,      // the core was busy and queue_size newer scans were waiting
+  kOverloaded,      // the core was busy: a newer scan was answered instead (the scan joined the window)
   kCoreException,   // Segmenter::process threw
   kInvalidStamp,    // header.stamp is 0: tf would answer with its latest pose, not the scan's
   kInternalError,   // an unexpected exception in the node's own code (logged; a bug to report)

@@ -282,6 +282,7 @@ int run(const Args& args) {
   Progress progress(total, args.progress_every, args.quiet, seq.dir.filename().string());
   nlohmann::ordered_json scans = nlohmann::ordered_json::array();
   std::vector<double> window_ms, motion_ms, detector_ms, fusion_ms, network_ms, refinement_ms, total_ms, read_ms;
+  std::vector<double> remember_ms;  // --answer-every: the scans that joined the window unanswered
   std::size_t done = 0;
   for (long i = first; i <= last; ++i) {
     const std::size_t k = static_cast<std::size_t>(i);
@@ -289,7 +290,7 @@ int run(const Args& args) {
     const PointsXYZI points = read_scan(seq.scan_path(k));
     read_ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t_read).count());
     if ((i - first) % args.answer_every != 0) {
-      segmenter->remember(points, seq.pose(k), seq.time(k));
+      remember_ms.push_back(segmenter->remember(points, seq.pose(k), seq.time(k)).ms);
       continue;
     }
     const SegmentationResult r = segmenter->process(points, seq.pose(k), seq.time(k));
@@ -334,6 +335,7 @@ int run(const Args& args) {
                                     {"refinement", round3(median(refinement_ms))},
                                     {"total", round3(median(total_ms))},
                                     {"read_scan", round3(median(read_ms))}};
+  if (!remember_ms.empty()) medians["remember"] = round3(median(remember_ms));
   nlohmann::ordered_json summary = {{"implementation", "c++"},
                             {"model", args.model},
                             {"sequence", args.sequence},
