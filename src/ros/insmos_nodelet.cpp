@@ -266,7 +266,8 @@ void InsMOSNodelet::queue_job(const CloudConstPtr& cloud) {
   if (overrun) {
     drop(ros1::DropReason::kOverloaded, *overrun->cloud,
          "the core is slower than the input; " + std::to_string(settings_.node.queue_size) +
-             " newer scans were waiting (~queue_size); it joins the window unanswered");
+             " newer scans were waiting (~queue_size); it joins the window unanswered if the window still "
+             "reaches it");
   }
 }
 
@@ -359,7 +360,8 @@ void InsMOSNodelet::processing_loop() {
     }
     for (std::size_t k = older.size() - skipped; k < older.size(); ++k) {
       drop(ros1::DropReason::kOverloaded, *older[k].cloud,
-           "a newer scan was waiting: the newest is answered, this one joins the window unanswered");
+           "a newer scan was waiting: the newest is answered, this one joins the window unanswered if the "
+           "window still reaches it");
     }
     // only the last N - 1 can reach the window of `job`
     const std::size_t first = older.size() > overrun_kept_ ? older.size() - overrun_kept_ : 0;

@@ -145,10 +145,6 @@ std::uint64_t ScanStats::answered_count() const {
   std::lock_guard<std::mutex> lock(mutex_);
   return answered_;
 }
-std::uint64_t ScanStats::kept_in_window_count() const {
-  std::lock_guard<std::mutex> lock(mutex_);
-  return kept_in_window_;
-}
 std::uint64_t ScanStats::dropped_count(DropReason reason) const {
   std::lock_guard<std::mutex> lock(mutex_);
   return dropped_[static_cast<std::size_t>(reason)];

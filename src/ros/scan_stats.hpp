@@ -76,7 +76,6 @@ class ScanStats {
 
   std::uint64_t received_count() const;
   std::uint64_t answered_count() const;
-  std::uint64_t kept_in_window_count() const;
   std::uint64_t dropped_count(DropReason reason) const;
 
  private:
