@@ -18,10 +18,10 @@ def label_folder(predictions_dir) -> Path:
     return predictions_dir
 
 
-def counted_scans(label_dir, seq: Sequence, first: int = 0) -> list[tuple[str, int]]:
+def counted_scans(label_dir, seq: Sequence, first: int = 0, end: int | None = None) -> list[tuple[str, int]]:
     """(frame, scan index) of the predictions that count: labelled scans from index ``first`` on
-    (the scans before are a warm-up whose windows are still short). A prediction for a scan the
-    sequence does not have is an error."""
+    (the scans before are a warm-up whose windows are still short), before index ``end`` when
+    given. A prediction for a scan the sequence does not have is an error."""
     label_dir = Path(label_dir)
     predicted = sorted(p.stem for p in label_dir.glob("*.label"))
     if not predicted:
@@ -31,12 +31,12 @@ def counted_scans(label_dir, seq: Sequence, first: int = 0) -> list[tuple[str, i
         if frame not in seq.frames:
             raise ValueError(f"{label_dir / (frame + '.label')}: no scan {frame} in {seq.dir}")
         i = seq.index(frame)
-        if i >= first and seq.has_labels(i):
+        if i >= first and (end is None or i < end) and seq.has_labels(i):
             counted.append((frame, i))
     return counted
 
 
-def evaluate(predictions_dir, sequence_dir, first: int = 0) -> dict:
+def evaluate(predictions_dir, sequence_dir, first: int = 0, end: int | None = None) -> dict:
     """``predictions_dir`` holds ``predictions/*.label`` (or ``labels/*.label``, or the .label files
     directly) and, optionally, ``boxes/*.txt``; the scans of :func:`counted_scans` count."""
     label_dir = label_folder(predictions_dir)
@@ -44,7 +44,7 @@ def evaluate(predictions_dir, sequence_dir, first: int = 0) -> dict:
     seq = Sequence(sequence_dir)
     iou, ap = MovingIoU(), BevAP()
     scans = with_boxes = 0
-    for frame, i in counted_scans(label_dir, seq, first):
+    for frame, i in counted_scans(label_dir, seq, first, end):
         semantic, _ = read_label(label_dir / f"{frame}.label")
         iou.add(mos_class(semantic) == 2, seq.mos_labels(i))
         scans += 1

@@ -17,7 +17,7 @@ from .data.kitti import Sequence, mos_class, read_label
 from .decision import Decision
 from .evaluate import evaluate
 from .report_real import figures_link, real_section
-from .report_runs import engine_run, labelled_predictions, predictions
+from .report_runs import baseline_predictions, engine_run, labelled_predictions, predictions
 
 ABLATION_ROWS = [  # (run folder name, description); the paper's Table IV
     ("ablation_motion_only", "MotionNet only"),
@@ -41,26 +41,49 @@ def _merged_iou(results: list[dict]) -> float:
 
 
 def test_table(model, sequences, work, offline, last=None, first=0) -> tuple[str, dict]:
-    rows, merged = [], {"python": [], "cpp": [], "python_norefine": []}
+    rows, merged = [], {"python": [], "cpp": [], "python_norefine": [], "baseline": []}
     for seq in sequences:
         py = evaluate(predictions(model, seq, work, last=last), seq, first)
         py_raw = evaluate(predictions(model, seq, work, refine=False, last=last), seq, first)
+        base = evaluate(baseline_predictions(seq, work, last=last), seq, first)
         merged["python"].append(py)
         merged["python_norefine"].append(py_raw)
+        merged["baseline"].append(base)
         cpp = None
         if offline:
             cpp = evaluate(predictions(sequence=seq, work=work, last=last, **engine_run(model, work, offline)), seq, first)
             merged["cpp"].append(cpp)
         name = Path(seq).name
-        rows.append(f"| {name} ({_scenario(seq)}) | {py['scans']} | {_fmt(py_raw['moving_iou'])} | "
+        rows.append(f"| {name} ({_scenario(seq)}) | {py['scans']} | {_fmt(base['moving_iou'])} | {_fmt(py_raw['moving_iou'])} | "
                     f"{_fmt(py['moving_iou'])} | {_fmt(cpp['moving_iou']) if cpp else '–'} | "
                     f"{_fmt(py['precision'])} | {_fmt(py['recall'])} |")
-    total = (f"| **all** | {sum(r['scans'] for r in merged['python'])} | "
+    total = (f"| **all** | {sum(r['scans'] for r in merged['python'])} | {_fmt(_merged_iou(merged['baseline']))} | "
              f"**{_fmt(_merged_iou(merged['python_norefine']))}** | **{_fmt(_merged_iou(merged['python']))}** | "
              f"**{_fmt(_merged_iou(merged['cpp'])) if merged['cpp'] else '–'}** | | |")
-    header = ("| test sequence | scans | IoU, network (Python) | IoU, + refinement (Python) | "
-              "IoU, + refinement (C++) | precision | recall |\n|---|---|---|---|---|---|---|")
+    header = ("| test sequence | scans | IoU, free-space baseline | IoU, network (Python) | IoU, + refinement (Python) | "
+              "IoU, + refinement (C++) | precision | recall |\n|---|---|---|---|---|---|---|---|")
     return "\n".join([header, *rows, total]), merged
+
+
+def warmup_table(model, sequences, work, last, warmup) -> str:
+    """Per test sequence, the moving IoU (Python, + refinement) of the first ``warmup`` scans, whose
+    windows are still filling as after every start or reset, against the full-window scans of the
+    main table, and their ratio (issue 16 asks for at least 0.9)."""
+    lines = ["| test sequence | scans 0.." + f"{warmup - 1} | IoU, first scans | IoU, full windows | ratio |",
+             "|---|---|---|---|---|"]
+    early_all, full_all = [], []
+    for seq in sequences:
+        out = predictions(model, seq, work, last=last)
+        early, full = evaluate(out, seq, 0, warmup), evaluate(out, seq, warmup)
+        early_all.append(early)
+        full_all.append(full)
+        ratio = early["moving_iou"] / full["moving_iou"] if full["moving_iou"] else float("nan")
+        lines.append(f"| {Path(seq).name} ({_scenario(seq)}) | {early['scans']} | {_fmt(early['moving_iou'])} | "
+                     f"{_fmt(full['moving_iou'])} | {_fmt(ratio, 2)} |")
+    e, f = _merged_iou(early_all), _merged_iou(full_all)
+    lines.append(f"| **all** | {sum(r['scans'] for r in early_all)} | **{_fmt(e)}** | **{_fmt(f)}** | "
+                 f"**{_fmt(e / f if f else float('nan'), 2)}** |")
+    return "\n".join(lines)
 
 
 def ap_table(merged_python: list[dict]) -> str:
@@ -195,20 +218,24 @@ def _scenario(seq) -> str:
 
 
 def sequences_table(model, sequences, work, offline=None, last=None, first=0, pooled=False) -> str:
-    """Per sequence (and with ``pooled`` over all of them) the moving IoU, on the C++ core where built:
-    the other sensors' sequences and the test2 split."""
-    lines = ["| test sequence | sensor, scenario | scans | moving IoU (+ refinement) | network only |", "|---|---|---|---|---|"]
+    """Per sequence (and with ``pooled`` over all of them) the moving IoU, on the C++ core where built,
+    beside the free-space baseline's: the other sensors' sequences and the test2 split."""
+    lines = ["| test sequence | sensor, scenario | scans | moving IoU (+ refinement) | network only | free-space baseline |",
+             "|---|---|---|---|---|---|"]
     run = engine_run(model, work, offline)
-    refined, network = [], []
+    refined, network, baseline = [], [], []
     for seq in sequences:
         r = evaluate(predictions(sequence=seq, work=work, last=last, **run), seq, first)
         raw = evaluate(predictions(sequence=seq, work=work, refine=False, last=last, **run), seq, first)
+        base = evaluate(baseline_predictions(seq, work, last=last), seq, first)
         refined.append(r)
         network.append(raw)
-        lines.append(f"| {Path(seq).name} | {_scenario(seq)} | {r['scans']} | {_fmt(r['moving_iou'])} | {_fmt(raw['moving_iou'])} |")
+        baseline.append(base)
+        lines.append(f"| {Path(seq).name} | {_scenario(seq)} | {r['scans']} | {_fmt(r['moving_iou'])} | {_fmt(raw['moving_iou'])} "
+                     f"| {_fmt(base['moving_iou'])} |")
     if pooled and sequences:
         lines.append(f"| **all** | | {sum(r['scans'] for r in refined)} | **{_fmt(_merged_iou(refined))}** "
-                     f"| **{_fmt(_merged_iou(network))}** |")
+                     f"| **{_fmt(_merged_iou(network))}** | {_fmt(_merged_iou(baseline))} |")
     return "\n".join(lines)
 
 
@@ -344,7 +371,9 @@ def write_report(model, data_root, out_md, work, figures, offline=None, ablation
              *(["## Training\n", training_section(training_run), ""] if training_run else []),
              "## Moving IoU on the simulated test sequences\n",
              f"{which[:1].upper() + which[1:]} of every test sequence, the Python reference and the C++ core on the same "
-             "scans. IoU is over all points of those scans.\n", decision_section(model), table, "",
+             "scans. IoU is over all points of those scans. The free-space baseline is `train.py baseline` (training-free, "
+             "past scans only, its default settings; insmos_train/baseline.py) on the same scans: the yardstick the "
+             "learned model must not fall below.\n", decision_section(model), table, "",
              "## What is called moving\n",
              "The share of the points of each ground-truth group that the default model calls moving (Python, the "
              "scans of the table above). Ideally 0 for the parked and standing groups and 1 for the moving ones.\n",
@@ -355,6 +384,12 @@ def write_report(model, data_root, out_md, work, figures, offline=None, ablation
              "By distance from the sensor (the horizontal distance of the point):\n",
              distance_table(model, test, work, last, warmup), "",
              "## Box detection (BEV AP on the test sequences)\n", ap_table(merged["python"]), ""]
+    if warmup:
+        parts += ["## The first scans after a start\n",
+                  f"Scans 0..{warmup - 1} of every test sequence, which the tables above leave out: their windows are "
+                  "still filling, as after every start or reset of the node. The same Python predictions (+ refinement) "
+                  "as the main table; the ratio is the first scans' IoU over the full windows'.\n",
+                  warmup_table(model, test, work, last, warmup), ""]
     if second_test:
         parts += ["## A second test split, untouched\n",
                   f"The `test2` split of the recipe (the same four hdl64 scenes, new seeds) was simulated after "

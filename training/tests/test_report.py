@@ -6,13 +6,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from insmos_train.data.kitti import Sequence, read_label
+from insmos_train.baseline import baseline_sequence
+from insmos_train.data.kitti import Sequence, mos_class, read_label
+from insmos_train.evaluate import evaluate
+from insmos_train.metrics import MovingIoU
 from insmos_train.export import export_model
 from insmos_train.fit import fit
 from insmos_train.network import InsMOS
 from insmos_train.predict import predict_sequence
 from insmos_train.data.boxes import CAR, PEDESTRIAN, write_boxes
 from insmos_train.report import moving_box_speeds, write_report
+from insmos_train.report_runs import predictions
 
 
 def test_network_labels_of_the_refined_pass_equal_a_no_refine_run(tmp_path, sim_vlp16, tiny_cfg):
@@ -44,10 +48,19 @@ def test_report_writes_every_section(tmp_path, sim_vlp16, tiny_cfg):
                     "## Generalisation", "## Pictures", "NOTES", "## Training", "## What is called moving",
                     "## A second test split, untouched"]:
         assert heading in text, heading
-    assert re.search(r"^\| \*\*all\*\* \| \| 4 \| \*\*\d\.\d{3}\*\* \| \*\*\d\.\d{3}\*\* \|", text, re.M)  # test2 pooled
-    # 4 scans counted after a warm-up of 2; no C++ column here
-    assert re.search(r"^\| 10 \(.*\) \| 4 \| \d\.\d{3} \| \d\.\d{3} \| – \|", text, re.M)
+    assert re.search(r"^\| \*\*all\*\* \| \| 4 \| \*\*\d\.\d{3}\*\* \| \*\*\d\.\d{3}\*\* \| \d\.\d{3} \|", text, re.M)  # test2 pooled
+    # 4 scans counted after a warm-up of 2: the free-space baseline's IoU on them first; no C++ column here
+    base = evaluate(baseline_sequence(sim_vlp16, tmp_path / "base", last=5, progress=False), sim_vlp16, 2)
+    assert re.search(rf"^\| 10 \(.*\) \| 4 \| {base['moving_iou']:.3f} \| \d\.\d{{3}} \| \d\.\d{{3}} \| – \|", text, re.M)
     assert "4 scans from scan 2 on" in text
+    # the first scans: scans 0 and 1 of the same predictions, against the full windows
+    assert "## The first scans after a start" in text
+    early = re.search(r"^\| 10 \(.*\) \| 2 \| (\d\.\d{3}) \| (\d\.\d{3}) \| ([\d.–]+) \|", text, re.M)
+    iou, seq = MovingIoU(), Sequence(sim_vlp16)
+    cached = predictions(model, sim_vlp16, tmp_path / "work", last=5)  # the report's own run, not recomputed
+    for i in (0, 1):
+        iou.add(mos_class(read_label(cached / "predictions" / f"{seq.frames[i]}.label")[0]) == 2, seq.mos_labels(i))
+    assert early and early.group(1) == f"{iou.as_dict()['moving_iou']:.3f}"
     # the "what is called moving" table counts every point of the 4 counted scans, once
     seq = Sequence(sim_vlp16)
     counted = sum(len(seq.labels(i)[0]) for i in range(2, 6))
@@ -118,3 +131,16 @@ def test_the_prediction_cache_is_keyed_by_the_code_that_ran(tmp_path, monkeypatc
     assert report.predictions(model, tmp_path, tmp_path / "work") == old and len(calls) == 1  # cached
     monkeypatch.setattr(report, "python_code_stamp", lambda: "new")
     assert report.predictions(model, tmp_path, tmp_path / "work") != old and len(calls) == 2
+
+
+def test_evaluate_counts_the_scans_from_first_to_before_end(tmp_path, sim_vlp16):
+    """The warm-up table scores scans 0..warmup-1 with ``end``: perfect labels on scans 0-1 and
+    none on the rest must give IoU 1 there and 0 after."""
+    seq = Sequence(sim_vlp16)
+    (tmp_path / "predictions").mkdir()
+    for i in range(6):
+        moving = (seq.mos_labels(i) == 2) if i < 2 else np.zeros(len(seq.scan(i)), bool)
+        np.where(moving, 251, 9).astype(np.uint32).tofile(tmp_path / "predictions" / f"{seq.frames[i]}.label")
+    early, late = evaluate(tmp_path, sim_vlp16, 0, 2), evaluate(tmp_path, sim_vlp16, 2)
+    assert early["scans"] == 2 and early["moving_iou"] == 1.0 and early["tp"] > 0
+    assert late["scans"] == 4 and late["tp"] == 0 and late["fn"] > 0
