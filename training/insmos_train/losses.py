@@ -40,7 +40,12 @@ def motion_loss_scans(cfg: dict) -> str:
 
 def detection_targets(samples_boxes: list[dict], det_cfg: dict, loss_cfg: dict, device="cpu") -> dict:
     """Heatmaps (B, C, H, W), and per object: batch, cell index, code target (8), for every box whose
-    centre falls on the heatmap (at most max_objects a sample)."""
+    centre falls on the heatmap.
+
+    Every such box gets its Gaussian peak; only the regression entries stop at ``max_objects`` a
+    sample (in file order). Stopping the heatmap there too, as this did before, taught the focal
+    loss that the objects after the 100th of a crowded scan are background: a quarter of the
+    default recipe's training scans have more than 100 boxes in range (4 % of its boxes)."""
     rows_n, cols_n = box_ops.bev_shape(det_cfg)
     n_classes = len(det_cfg["classes"])
     cell = box_ops.bev_cell(det_cfg)
@@ -54,11 +59,11 @@ def detection_targets(samples_boxes: list[dict], det_cfg: dict, loss_cfg: dict, 
             col, row = int(math.floor(col_f)), int(math.floor(row_f))
             if not (0 <= col < cols_n and 0 <= row < rows_n) or box[3] <= 0 or box[4] <= 0:
                 continue
-            if count >= loss_cfg["max_objects"]:
-                break
             radius = box_ops.gaussian_radius(box[4] / cell, box[3] / cell, loss_cfg["min_overlap"])
             radius = max(int(loss_cfg["min_radius"]), int(radius))
             box_ops.draw_gaussian(heat[b, int(label)], row, col, radius)
+            if count >= loss_cfg["max_objects"]:
+                continue
             yaw = float(box_ops.normalize_yaw(box[6]))
             codes.append([col_f - col, row_f - row, box[2], math.log(box[3]), math.log(box[4]), math.log(box[5]),
                           math.sin(yaw), math.cos(yaw)])

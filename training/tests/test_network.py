@@ -81,6 +81,19 @@ def test_targets_peak_at_object_centres(tiny_cfg):
     assert torch.allclose(t["codes"][0, 3:6], torch.log(torch.tensor([4.0, 2.0, 1.5])))
 
 
+def test_every_box_peaks_in_the_heatmap_and_only_the_regression_stops_at_max_objects(tiny_cfg):
+    """A crowded scan: 12 boxes with max_objects 5. The focal loss must not learn the last 7 as
+    background, so each one has its peak; the regression keeps the first 5 (a memory bound)."""
+    loss_cfg = dict(tiny_cfg["loss"], max_objects=5)
+    centres = [(-40.0 + 7.0 * k, 10.0 * (k % 2)) for k in range(12)]
+    boxes = dict(boxes=np.array([[x, y, -1, 4, 2, 1.5, 0.0] for x, y in centres]), labels=np.array([k % 3 for k in range(12)]))
+    t = detection_targets([boxes], tiny_cfg["detector"], loss_cfg)
+    for k, (x, y) in enumerate(centres):
+        col, row = int((x + 60) / 0.4), int((y + 50) / 0.4)
+        assert t["heatmap"][0, k % 3, row, col] == 1.0, k
+    assert len(t["index"]) == 5 and t["codes"].shape == (5, 8)
+
+
 def test_export_reload_gives_identical_outputs(tmp_path, window, tiny_cfg):
     torch.manual_seed(1)
     model = InsMOS(tiny_cfg)
