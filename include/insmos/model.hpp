@@ -79,6 +79,10 @@ struct DetectorConfig {
   /// Heatmap cell (m): voxel_size · 8 / 2.
   double bev_cell() const { return voxel_size * 8 / 2; }
   int n_classes() const { return static_cast<int>(classes.size()); }
+  /// Bytes of the largest dense BEV tensor a scan allocates (float32); the loader rejects a
+  /// model above kMaxBevMapBytes with a clear error instead of letting a scan exhaust memory.
+  double largest_bev_map_bytes() const;
+  static constexpr double kMaxBevMapBytes = 1024.0 * 1024 * 1024;  // 1 GiB: the shipped lite needs 14 MiB
 };
 
 struct FusionConfig {

@@ -193,6 +193,13 @@ ModelConfig parse_config(const Fields& cfg) {
         if (g[k] < 1 || g[k] > 32767) d.fail(d.name("point_range"), "the voxel grid must have 1 … 32767 cells per axis");
       if (det.bev_height() < 1)
         d.fail(d.name("point_range"), "the z range is too small for the encoder (no cell left after conv_out)");
+      const double bev_bytes = det.largest_bev_map_bytes();
+      if (bev_bytes > DetectorConfig::kMaxBevMapBytes)
+        d.fail(d.name("point_range"), "the detector's dense BEV maps would need " +
+                                          std::to_string(static_cast<int64_t>(bev_bytes / (1 << 20))) +
+                                          " MiB each (range / voxel_size too large for the widths; at most " +
+                                          std::to_string(static_cast<int64_t>(DetectorConfig::kMaxBevMapBytes / (1 << 20))) +
+                                          " MiB)");
     }
   }
   {
@@ -333,6 +340,15 @@ int DetectorConfig::bev_height() const {
   int z = grid_shape()[2];
   for (int i = 0; i < 3; ++i) z = floordiv(z + 2 - 3, 2) + 1;
   return floordiv(z - 3, 2) + 1;
+}
+
+double DetectorConfig::largest_bev_map_bytes() const {
+  // The BEV map (out_width · bev_height channels) and the backbone (bev_width) at 1/8 of the grid,
+  // the upsampled map and the head (up_width) at 1/4; float32.
+  const Vec4i g = grid_shape();
+  const double cells8 = std::ceil(g[0] / 8.0) * std::ceil(g[1] / 8.0);
+  const double at8 = cells8 * std::max<double>(static_cast<double>(out_width) * bev_height(), bev_width);
+  return 4.0 * std::max(at8, 4.0 * cells8 * up_width);
 }
 
 bool FusionConfig::has_level(int stride) const {

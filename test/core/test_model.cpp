@@ -182,6 +182,23 @@ TEST_F(ModelLoader, ConfigFieldMissingOrOfTheWrongType) {
   EXPECT_ERROR_HAS(msg, "config.detector.peak_kernel: must be odd");
 }
 
+TEST_F(ModelLoader, ADetectorRangeWhoseDenseMapsWouldExhaustMemoryIsRefusedAtLoad) {
+  // 32,000 cells a side (inside the grid limit): every dense BEV map of a scan would need GiBs.
+  // The z range is kept, so every tensor still matches; only the load-time bound can refuse it.
+  TinyModel t;
+  auto& det = t.header["config"]["detector"];
+  const double half = 16000 * det["voxel_size"].get<double>();
+  det["point_range"][0] = -half;
+  det["point_range"][1] = -half;
+  det["point_range"][3] = half;
+  det["point_range"][4] = half;
+  const std::string msg = error_of(t.write(dir_));
+  EXPECT_ERROR_HAS(msg, "config.detector.point_range: the detector's dense BEV maps would need");
+  EXPECT_ERROR_HAS(msg, "MiB each");
+  TinyModel shipped_range;  // the tiny model's own range loads
+  EXPECT_LT(Model(shipped_range.write(dir_)).config().detector.largest_bev_map_bytes(), DetectorConfig::kMaxBevMapBytes);
+}
+
 TEST_F(ModelLoader, DecisionIsArgmaxWithoutASectionAndIsChecked) {
   TinyModel t;
   EXPECT_EQ(Model(t.write(dir_)).info().decision.rule, DecisionConfig::Rule::kArgmax);
