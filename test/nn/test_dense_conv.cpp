@@ -115,7 +115,9 @@ TEST(DenseConv, Conv2dMatchesNaiveLoops) {
   // odd sizes and channel counts that are not multiples of the vector width
   const std::vector<Case> cases{{16, 8, 9, 13, 3, 1, true, true},  {5, 3, 7, 6, 3, 1, false, true},
                                 {8, 16, 6, 5, 3, 0, true, false},  {32, 8, 11, 21, 1, 0, false, true},
-                                {3, 10, 4, 37, 1, 0, true, true},  {7, 12, 12, 10, 3, 1, true, true}};
+                                {3, 10, 4, 37, 1, 0, true, true},  {7, 12, 12, 10, 3, 1, true, true},
+                                // enough output rows for the packed panels, more inputs than one panel holds
+                                {80, 32, 9, 13, 3, 1, true, true},  {130, 25, 5, 19, 1, 0, false, true}};
   uint32_t seed = 1;
   for (const Case& c : cases) {
     const DenseTensor x = random_tensor(c.ci, c.h, c.w, seed += 3);
@@ -145,7 +147,7 @@ TEST(DenseConv, TransposedConv2x2Stride2MatchesNaiveLoops) {
   struct Case {
     int ci, co, h, w, k;
   };
-  const std::vector<Case> cases{{16, 32, 5, 7, 2}, {6, 5, 3, 9, 2}, {8, 8, 4, 4, 3}};
+  const std::vector<Case> cases{{16, 32, 5, 7, 2}, {6, 5, 3, 9, 2}, {8, 8, 4, 4, 3}, {72, 24, 5, 7, 2}};
   uint32_t seed = 50;
   for (const Case& c : cases) {
     const DenseTensor x = random_tensor(c.ci, c.h, c.w, seed += 3);
@@ -174,6 +176,23 @@ TEST(DenseConv, BitIdenticalForAnyThreadCount) {
     const DenseTensor y = conv2d(x, w, 1, true, &pool), t = conv_transpose2d(x, wt, false, &pool);
     EXPECT_EQ(0, std::memcmp(y.data.data(), y1.data.data(), sizeof(float) * y1.data.size()));
     EXPECT_EQ(0, std::memcmp(t.data.data(), t1.data.data(), sizeof(float) * t1.data.size()));
+  }
+}
+
+TEST(DenseConv, PackedPanelsGiveTheBitsOfTheSourceReadInPlace) {
+  // 24 output rows take the packed path (a copy of each source block, 64 input channels a
+  // panel), 23 read the source in place: the first 23 channels must agree bit for bit, since
+  // the copy changes no value and no order of the sums. 150 inputs: three panels.
+  IsaGuard guard;
+  const DenseTensor x = random_tensor(150, 9, 37, 21);
+  const std::vector<float> weight = random_values(24 * 150 * 9, 22), bias = random_values(24, 23);
+  const Conv2dWeight packed(24, 150, 3, 3, weight, bias);
+  const Conv2dWeight in_place(23, 150, 3, 3, std::vector<float>(weight.begin(), weight.begin() + 23 * 150 * 9),
+                              std::vector<float>(bias.begin(), bias.begin() + 23));
+  for (KernelIsa isa : isas()) {
+    set_kernel_isa(isa);
+    const DenseTensor a = conv2d(x, packed, 1, false), b = conv2d(x, in_place, 1, false);
+    EXPECT_EQ(0, std::memcmp(a.data.data(), b.data.data(), sizeof(float) * b.data.size())) << kernel_isa_name(isa);
   }
 }
 

@@ -7,6 +7,11 @@
 // 1.3 % at 150 columns). A task is a block of TQ flat pixels × all output channels: its
 // accumulator (c_out × TQ) stays in cache while the taps are summed in order, then the epilogue
 // (bias, ReLU) writes the valid pixels. 1×1 convolutions without padding read x directly.
+// Within a task each column block of the source is copied to a contiguous panel of 64 input
+// channels before the output rows read it (dense_tap: read in place, its rows lie a plane
+// apart and the TLB, not the FMAs, set the pace); the AVX2 micro-kernel holds 4 output rows ×
+// 24 columns (12 accumulators). Neither changes a value: every sum runs over the taps and
+// input channels in order, whatever the blocking (test_dense_conv.cpp).
 //
 // conv_transpose2d (kernel = stride): every output pixel gets exactly one tap, out[co][ky·y + dy]
 // [kx·x + dx] = Σ_ci W[ci][co][dy][dx] · x[ci][y][x] + b: per block of input pixels and tap, one
@@ -112,14 +117,37 @@ struct DenseJob {
   int kh = 1, kw = 1;
 };
 
+/// Input channels per panel: a panel of 64 × 32 floats (8 KiB, AVX2) stays in L1 beside the
+/// accumulators. The accumulator rows are stored after each panel and loaded for the next, so
+/// every sum still runs over ci = 0, 1, … in order.
+constexpr int kPanelDepth = 64;
+/// A panel is copied once and read by every output row, so it pays from a few dozen rows on:
+/// below this (the 1×1 heads: 3 and 8 rows) the source is read in place (bench_kernels).
+constexpr int kPanelMinRows = 24;
+
 /// acc[co][0 : tq] += Σ_ci A_t[co][ci] · src[ci][src_q0 + shift_t + (0 : tq)].
+///
+/// Each column block of the source is first copied into a contiguous panel (c_in × CB floats):
+/// read in place, the c_in rows of a block lie a plane apart, one page each, and every group of
+/// output rows walks all of those pages again (TLB misses that capped the kernel at a third of
+/// the FMA rate). The copy changes no value and no order of the sums.
 template <typename V, int NV, int R>
 INSMOS_INLINE void dense_tap(const DenseJob& j, int t, int tq, float* acc, const float* src, int64_t plane,
-                             int64_t src_q0, const KernelPair* ident) {
+                             int64_t src_q0, const KernelPair* ident, float* panel) {
   constexpr int CB = simd::Lanes<V>::value * NV;
   const float* a = j.a + static_cast<int64_t>(t) * j.c_out * j.c_in;
   const float* s = src + (src_q0 + j.shift[t]);
-  for (int cb = 0; cb < tq; cb += CB) simd::rows<V, NV, R>(a, j.c_in, j.c_in, s + cb, plane, ident, j.c_out, acc + cb, tq, 0);
+  if (j.c_out < kPanelMinRows) {  // too few output rows to pay for the copy (the heads)
+    for (int cb = 0; cb < tq; cb += CB) simd::rows<V, NV, R>(a, j.c_in, j.c_in, s + cb, plane, ident, j.c_out, acc + cb, tq, 0);
+    return;
+  }
+  for (int cb = 0; cb < tq; cb += CB)
+    for (int k0 = 0; k0 < j.c_in; k0 += kPanelDepth) {
+      const int depth = std::min(kPanelDepth, j.c_in - k0);
+      for (int ci = 0; ci < depth; ++ci)
+        std::memcpy(panel + static_cast<int64_t>(ci) * CB, s + (k0 + ci) * plane + cb, sizeof(float) * CB);
+      simd::rows<V, NV, R>(a + k0, j.c_in, depth, panel, CB, ident, j.c_out, acc + cb, tq, 0);
+    }
 }
 
 /// The epilogue of a block (tap t for transposed convolutions): act(acc + bias) to the output.
@@ -178,39 +206,43 @@ INSMOS_INLINE void dense_store(const DenseJob& j, int64_t q0, int tq, const floa
 
 template <typename V, int NV, int R>
 INSMOS_INLINE void dense_task(const DenseJob& j, int64_t q0, int tq, float* acc, const float* src, int64_t plane,
-                              int64_t src_q0, const KernelPair* ident) {
+                              int64_t src_q0, const KernelPair* ident, float* panel) {
   const size_t n_acc = static_cast<size_t>(j.c_out) * tq;
   int64_t dst[512];  // tq <= 512
   if (j.accumulate_taps) {
     std::memset(acc, 0, sizeof(float) * n_acc);
-    for (int t = 0; t < j.taps; ++t) dense_tap<V, NV, R>(j, t, tq, acc, src, plane, src_q0, ident);
+    for (int t = 0; t < j.taps; ++t) dense_tap<V, NV, R>(j, t, tq, acc, src, plane, src_q0, ident, panel);
     dense_store(j, q0, tq, acc, 0, dst);
   } else {
     for (int t = 0; t < j.taps; ++t) {
       std::memset(acc, 0, sizeof(float) * n_acc);
-      dense_tap<V, NV, R>(j, t, tq, acc, src, plane, src_q0, ident);
+      dense_tap<V, NV, R>(j, t, tq, acc, src, plane, src_q0, ident, panel);
       dense_store(j, q0, tq, acc, t, dst);
     }
   }
 }
 
-/// Block width (pixels per task) of each ISA: 2 column blocks of the micro-kernel.
-constexpr int kTqGeneric = 64, kTqAvx2 = 64, kTqAvx512 = 128;
+/// Block width (pixels per task) of each ISA: 2 column blocks of its micro-kernel (generic 4 × 4
+/// lanes, AVX2 3 × 8, AVX-512 4 × 16).
+constexpr int kTqGeneric = 64, kTqAvx2 = 48, kTqAvx512 = 128;
 
-using DenseFn = void (*)(const DenseJob&, int64_t, float*, const float*, int64_t, int64_t, const KernelPair*);
+/// Columns of a panel: the widest column block of any ISA (AVX-512: 4 × 16).
+constexpr int kPanelColumns = 64;
+
+using DenseFn = void (*)(const DenseJob&, int64_t, float*, const float*, int64_t, int64_t, const KernelPair*, float*);
 
 void dense_generic(const DenseJob& j, int64_t q0, float* acc, const float* src, int64_t plane, int64_t src_q0,
-                   const KernelPair* id) {
-  dense_task<simd::v4, 4, 2>(j, q0, kTqGeneric, acc, src, plane, src_q0, id);
+                   const KernelPair* id, float* panel) {
+  dense_task<simd::v4, 4, 2>(j, q0, kTqGeneric, acc, src, plane, src_q0, id, panel);
 }
 #if INSMOS_X86_DISPATCH
 INSMOS_TARGET_AVX2 void dense_avx2(const DenseJob& j, int64_t q0, float* acc, const float* src, int64_t plane,
-                                   int64_t src_q0, const KernelPair* id) {
-  dense_task<simd::v8, 4, 2>(j, q0, kTqAvx2, acc, src, plane, src_q0, id);
+                                   int64_t src_q0, const KernelPair* id, float* panel) {
+  dense_task<simd::v8, 3, 4>(j, q0, kTqAvx2, acc, src, plane, src_q0, id, panel);
 }
 INSMOS_TARGET_AVX512 void dense_avx512(const DenseJob& j, int64_t q0, float* acc, const float* src, int64_t plane,
-                                       int64_t src_q0, const KernelPair* id) {
-  dense_task<simd::v16, 4, 6>(j, q0, kTqAvx512, acc, src, plane, src_q0, id);
+                                       int64_t src_q0, const KernelPair* id, float* panel) {
+  dense_task<simd::v16, 4, 6>(j, q0, kTqAvx512, acc, src, plane, src_q0, id, panel);
 }
 #endif
 
@@ -237,16 +269,18 @@ void run_dense(DenseJob& j, const float* src, int64_t plane, int64_t src_len, Th
   int64_t max_shift = 0;
   for (int t = 0; t < j.taps; ++t) max_shift = std::max(max_shift, j.shift[t]);
   const int nw = pool_size(pool);
-  std::vector<std::vector<float>> acc(nw), stage(nw);
+  std::vector<std::vector<float>> acc(nw), stage(nw), panel(nw);
   std::vector<KernelPair> ident(static_cast<size_t>(j.c_out));
   for (int co = 0; co < j.c_out; ++co) ident[co] = KernelPair{co, co};
   parallel_ranges(pool, n_blocks, 1, [&](int64_t b0, int64_t b1, int worker) {
     auto& a = acc[worker];
     if (a.empty()) a.resize(static_cast<size_t>(j.c_out) * tq);
+    auto& pn = panel[worker];
+    if (pn.empty()) pn.resize(static_cast<size_t>(kPanelDepth) * kPanelColumns);
     for (int64_t b = b0; b < b1; ++b) {
       const int64_t q0 = b * tq;
       if (q0 + tq + max_shift <= src_len) {
-        fn(j, q0, a.data(), src, plane, q0, ident.data());
+        fn(j, q0, a.data(), src, plane, q0, ident.data(), pn.data());
       } else {
         // the block would read past the planes: stage its columns in a zero-padded copy
         auto& s = stage[worker];
@@ -254,7 +288,7 @@ void run_dense(DenseJob& j, const float* src, int64_t plane, int64_t src_len, Th
         s.assign(static_cast<size_t>(j.c_in) * w, 0.0f);
         const int64_t n = std::max<int64_t>(0, std::min<int64_t>(w, src_len - q0));
         for (int ci = 0; ci < j.c_in; ++ci) std::memcpy(s.data() + ci * w, src + ci * plane + q0, sizeof(float) * n);
-        fn(j, q0, a.data(), s.data(), w, 0, ident.data());
+        fn(j, q0, a.data(), s.data(), w, 0, ident.data(), pn.data());
       }
     }
   });
