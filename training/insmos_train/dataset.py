@@ -98,7 +98,8 @@ class WindowDataset(torch.utils.data.Dataset):
         sample["mos"] = torch.from_numpy(mos[:n_current].astype(np.int64))
         if self.window_labels:
             sample["window_mos"] = torch.from_numpy(mos.astype(np.int64))
-        sample["boxes"] = dict(boxes=box_array, labels=np.asarray(boxes["labels"]), moving=np.asarray(boxes["moving"]))
+        sample["boxes"] = dict(boxes=box_array, labels=np.asarray(boxes["labels"]), moving=np.asarray(boxes["moving"]),
+                               complete=self.sequences[k][0].boxes_complete)
         sample["meta"] = (self.sequences[k][0].name, i)
         return sample
 

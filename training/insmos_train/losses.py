@@ -106,6 +106,20 @@ def segmentation_loss(logits: torch.Tensor, mos: torch.Tensor, moving_weight: fl
     return F.cross_entropy(logits.float(), mos, weight=weight, ignore_index=MOS_UNLABELED)
 
 
+def detection_loss(out: dict, samples_boxes: list[dict], cfg: dict) -> dict:
+    """L_cls and L_reg over the samples whose boxes are complete (``Sequence.boxes_complete``: not
+    autolabelled, where only the moving objects are boxed); 0 when there is none in the batch."""
+    keep = [b for b, boxes in enumerate(samples_boxes) if boxes.get("complete", True)]
+    if not keep:
+        zero = out["heatmap"].sum() * 0.0
+        return {"cls": zero, "reg": zero}
+    heatmap, codes = out["heatmap"], out["codes"]
+    if len(keep) < len(samples_boxes):
+        heatmap, codes = heatmap[keep], codes[keep]
+    targets = detection_targets([samples_boxes[b] for b in keep], cfg["detector"], cfg["loss"], heatmap.device)
+    return {"cls": focal_heatmap_loss(heatmap, targets["heatmap"]), "reg": box_regression_loss(codes, targets)}
+
+
 def total_loss(out: dict, batch: dict, cfg: dict) -> tuple[torch.Tensor, dict]:
     mos = torch.cat(batch["mos"]).to(out["motion_logits"].device)
     w = cfg["loss"]["moving_weight"]
@@ -115,9 +129,7 @@ def total_loss(out: dict, batch: dict, cfg: dict) -> tuple[torch.Tensor, dict]:
     else:
         parts = {"motion": segmentation_loss(out["motion_logits"], mos, w)}
     if "heatmap" in out:
-        targets = detection_targets(batch["boxes"], cfg["detector"], cfg["loss"], out["heatmap"].device)
-        parts["cls"] = focal_heatmap_loss(out["heatmap"], targets["heatmap"])
-        parts["reg"] = box_regression_loss(out["codes"], targets)
+        parts.update(detection_loss(out, batch["boxes"], cfg))
     if "voxel_logits" in out:
         parts["mos"] = segmentation_loss(out["logits"], mos, w)
     loss = parts["motion"] + parts.get("mos", 0.0) + parts.get("cls", 0.0) + cfg["loss"]["reg_weight"] * parts.get("reg", 0.0)

@@ -1,5 +1,6 @@
 """The assembled network: shapes on a simulated window, decoding, targets, export -> reload."""
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -58,6 +59,29 @@ def test_losses_are_finite_and_backpropagate(window, tiny_cfg):
     loss.backward()
     assert torch.isfinite(loss) and set(parts) == {"motion", "cls", "reg", "mos"}
     assert all(p.grad is not None for p in model.parameters())
+
+
+def test_autolabelled_windows_take_no_detection_loss(window, tiny_cfg, sim_vlp16, tmp_path):
+    """Autolabel boxes only the moving tracks: such a window must not teach the detector's heads
+    (the parked cars would be learnt as background), and the rest of the loss stays."""
+    torch.manual_seed(0)
+    model = InsMOS(tiny_cfg)
+    autolabelled = dict(window, boxes=[dict(b, complete=False) for b in window["boxes"]])
+    _, full = total_loss(model(window), window, tiny_cfg)
+    loss, parts = total_loss(model(autolabelled), autolabelled, tiny_cfg)
+    assert full["cls"] > 0 and parts["cls"] == 0 and parts["reg"] == 0 and parts["motion"] == full["motion"]
+    loss.backward()
+    for head in (model.detector.head.heatmap, model.detector.head.box):
+        assert head.weight.grad is None or torch.count_nonzero(head.weight.grad) == 0
+    # the flag comes from the sequence: autolabel's output folder has autolabel.json
+    from insmos_train.data.kitti import Sequence
+    assert Sequence(sim_vlp16).boxes_complete
+    marked = tmp_path / "auto"
+    marked.mkdir()
+    for entry in Path(sim_vlp16).iterdir():
+        (marked / entry.name).symlink_to(entry)
+    (marked / "autolabel.json").write_text("{}\n")
+    assert not Sequence(marked).boxes_complete
 
 
 def test_decoding_places_a_box_where_the_heatmap_peaks(tiny_cfg):

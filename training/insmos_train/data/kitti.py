@@ -220,6 +220,13 @@ class Sequence:
     def has_boxes(self, i: int) -> bool:
         return (self.dir / "boxes" / f"{self.frames[i]}.txt").exists()
 
+    @property
+    def boxes_complete(self) -> bool:
+        """Whether boxes/ holds every object of its scans. ``train.py autolabel`` (which writes
+        ``autolabel.json``) boxes the moving tracks only: trained on them, the detector would learn
+        every parked car as background, so ``fit`` takes no detection loss from such a sequence."""
+        return not (self.dir / "autolabel.json").exists()
+
     def boxes(self, i: int) -> dict:
         """Ground-truth boxes: boxes/NNNNNN.txt when present, else fitted on the instance labels."""
         from . import boxes as box_io
