@@ -7,7 +7,7 @@
 // 1.3 % at 150 columns). A task is a block of TQ flat pixels × all output channels: its
 // accumulator (c_out × TQ) stays in cache while the taps are summed in order, then the epilogue
 // (bias, ReLU) writes the valid pixels. 1×1 convolutions without padding read x directly.
-// Within a task each column block of the source is copied to a contiguous panel of 64 input
+// Within a task (AVX2 and generic) each column block of the source is copied to a contiguous panel of 64 input
 // channels before the output rows read it (dense_tap: read in place, its rows lie a plane
 // apart and the TLB, not the FMAs, set the pace); the AVX2 micro-kernel holds 4 output rows ×
 // 24 columns (12 accumulators). Neither changes a value: every sum runs over the taps and
@@ -131,13 +131,13 @@ constexpr int kPanelMinRows = 24;
 /// read in place, the c_in rows of a block lie a plane apart, one page each, and every group of
 /// output rows walks all of those pages again (TLB misses that capped the kernel at a third of
 /// the FMA rate). The copy changes no value and no order of the sums.
-template <typename V, int NV, int R>
+template <typename V, int NV, int R, bool kPack>
 INSMOS_INLINE void dense_tap(const DenseJob& j, int t, int tq, float* acc, const float* src, int64_t plane,
                              int64_t src_q0, const KernelPair* ident, float* panel) {
   constexpr int CB = simd::Lanes<V>::value * NV;
   const float* a = j.a + static_cast<int64_t>(t) * j.c_out * j.c_in;
   const float* s = src + (src_q0 + j.shift[t]);
-  if (j.c_out < kPanelMinRows) {  // too few output rows to pay for the copy (the heads)
+  if (!kPack || j.c_out < kPanelMinRows) {  // too few output rows to pay for the copy (the heads)
     for (int cb = 0; cb < tq; cb += CB) simd::rows<V, NV, R>(a, j.c_in, j.c_in, s + cb, plane, ident, j.c_out, acc + cb, tq, 0);
     return;
   }
@@ -204,19 +204,19 @@ INSMOS_INLINE void dense_store(const DenseJob& j, int64_t q0, int tq, const floa
   }
 }
 
-template <typename V, int NV, int R>
+template <typename V, int NV, int R, bool kPack>
 INSMOS_INLINE void dense_task(const DenseJob& j, int64_t q0, int tq, float* acc, const float* src, int64_t plane,
                               int64_t src_q0, const KernelPair* ident, float* panel) {
   const size_t n_acc = static_cast<size_t>(j.c_out) * tq;
   int64_t dst[512];  // tq <= 512
   if (j.accumulate_taps) {
     std::memset(acc, 0, sizeof(float) * n_acc);
-    for (int t = 0; t < j.taps; ++t) dense_tap<V, NV, R>(j, t, tq, acc, src, plane, src_q0, ident, panel);
+    for (int t = 0; t < j.taps; ++t) dense_tap<V, NV, R, kPack>(j, t, tq, acc, src, plane, src_q0, ident, panel);
     dense_store(j, q0, tq, acc, 0, dst);
   } else {
     for (int t = 0; t < j.taps; ++t) {
       std::memset(acc, 0, sizeof(float) * n_acc);
-      dense_tap<V, NV, R>(j, t, tq, acc, src, plane, src_q0, ident, panel);
+      dense_tap<V, NV, R, kPack>(j, t, tq, acc, src, plane, src_q0, ident, panel);
       dense_store(j, q0, tq, acc, t, dst);
     }
   }
@@ -233,16 +233,18 @@ using DenseFn = void (*)(const DenseJob&, int64_t, float*, const float*, int64_t
 
 void dense_generic(const DenseJob& j, int64_t q0, float* acc, const float* src, int64_t plane, int64_t src_q0,
                    const KernelPair* id, float* panel) {
-  dense_task<simd::v4, 4, 2>(j, q0, kTqGeneric, acc, src, plane, src_q0, id, panel);
+  dense_task<simd::v4, 4, 2, true>(j, q0, kTqGeneric, acc, src, plane, src_q0, id, panel);
 }
 #if INSMOS_X86_DISPATCH
 INSMOS_TARGET_AVX2 void dense_avx2(const DenseJob& j, int64_t q0, float* acc, const float* src, int64_t plane,
                                    int64_t src_q0, const KernelPair* id, float* panel) {
-  dense_task<simd::v8, 3, 4>(j, q0, kTqAvx2, acc, src, plane, src_q0, id, panel);
+  dense_task<simd::v8, 3, 4, true>(j, q0, kTqAvx2, acc, src, plane, src_q0, id, panel);
 }
 INSMOS_TARGET_AVX512 void dense_avx512(const DenseJob& j, int64_t q0, float* acc, const float* src, int64_t plane,
                                        int64_t src_q0, const KernelPair* id, float* panel) {
-  dense_task<simd::v16, 4, 6>(j, q0, kTqAvx512, acc, src, plane, src_q0, id, panel);
+  // in place: this path ran at ~95 GFLOP/s a core without panels (docs/KERNELS.md), and the
+  // panels were measured on AVX2 and generic machines only
+  dense_task<simd::v16, 4, 6, false>(j, q0, kTqAvx512, acc, src, plane, src_q0, id, panel);
 }
 #endif
 
