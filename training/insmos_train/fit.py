@@ -166,6 +166,22 @@ def convert_taps(weight: torch.Tensor, source: Kernel, target: Kernel) -> torch.
     return weight[torch.tensor(rows, dtype=torch.long)].clone()
 
 
+FREEZABLE = ("motion_net", "detector", "fusion")
+
+
+def frozen_modules(tcfg: dict) -> list[str]:
+    """``train.freeze``: the top-level modules whose weights and BatchNorm statistics a run keeps
+    (a list, or one name or "a,b" from ``--set train.freeze=detector``). Fine-tuning on autolabels,
+    whose boxes hold the moving objects only, keeps the shipped detector's boxes this way."""
+    names = tcfg.get("freeze", [])
+    if isinstance(names, str):
+        names = [n for n in names.split(",") if n]
+    unknown = [n for n in names if n not in FREEZABLE]
+    if unknown:
+        raise ValueError(f"train.freeze: {unknown} are not modules of the network (freezable: {', '.join(FREEZABLE)})")
+    return list(names)
+
+
 def fit(cfg: dict, train_roots, val_roots, out_dir, device="auto", resume=False, progress=True,
         max_steps: int | None = None, init: str | None = None) -> dict:
     ctx = Distributed(device)
@@ -176,7 +192,13 @@ def fit(cfg: dict, train_roots, val_roots, out_dir, device="auto", resume=False,
         out_dir.mkdir(parents=True, exist_ok=True)
         (out_dir / "config.json").write_text(json.dumps(cfg, indent=1) + "\n")
     model = InsMOS(cfg).to(ctx.device)
-    optimizer = torch.optim.Adam(model.parameters(), lr=tcfg["lr"], weight_decay=tcfg["weight_decay"])
+    frozen = frozen_modules(tcfg)
+    for name in frozen:
+        if getattr(model, name, None) is None:
+            raise ValueError(f"train.freeze: this config has no {name!r}")
+        getattr(model, name).requires_grad_(False)
+    optimizer = torch.optim.Adam([p for p in model.parameters() if p.requires_grad], lr=tcfg["lr"],
+                                 weight_decay=tcfg["weight_decay"])
     scheduler = torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=tcfg["lr_decay"])
     start_epoch, best, history = 0, -1.0, []
     resuming = resume and (out_dir / "last.pt").exists()
@@ -215,6 +237,8 @@ def fit(cfg: dict, train_roots, val_roots, out_dir, device="auto", resume=False,
     for epoch in range(start_epoch, int(tcfg["epochs"])):
         train_loader.sampler.set_epoch(epoch)
         train_model.train()
+        for name in frozen:  # frozen BatchNorm keeps its statistics too
+            getattr(model, name).eval()
         sums, count, scans, t0 = {}, 0, 0, time.perf_counter()
         bar = tqdm(train_loader, desc=f"epoch {epoch}", disable=not (progress and ctx.main), unit="batch")
         for samples in bar:

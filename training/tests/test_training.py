@@ -81,6 +81,26 @@ def test_warm_start_copies_the_tensors_whose_names_and_shapes_match(tmp_path, si
     assert motion and all(torch.equal(state[k], base[k]) for k in motion)
 
 
+def test_a_frozen_module_keeps_its_weights_and_batch_norm_statistics(tmp_path, sim_vlp16, tiny_cfg):
+    """train.freeze=detector (adapting on autolabels keeps the shipped boxes): after a step from an
+    exported model the detector's tensors, BatchNorm statistics included, are the model's, and
+    MotionNet has learnt."""
+    torch.manual_seed(5)
+    start, _ = export_model(InsMOS(tiny_cfg).eval(), tmp_path / "start.json")
+    cfg = dict(tiny_cfg, train=dict(tiny_cfg["train"], epochs=1, freeze="detector"))
+    fit(cfg, [sim_vlp16], [], tmp_path / "run", progress=False, max_steps=1, init=str(start))
+    before = load_exported(start).state_dict()
+    after = load_checkpoint(tmp_path / "run" / "last.pt", map_location="cpu")["model"]
+    detector = [k for k in before if k.startswith("detector.") and before[k].is_floating_point()]
+    assert any("running_mean" in k for k in detector)
+    for k in detector:
+        assert torch.equal(after[k], before[k]), k
+    assert any(not torch.equal(after[k], before[k]) for k in before if k.startswith("motion_net.") and k.endswith("weight"))
+    with pytest.raises(ValueError, match="freezable"):
+        fit(dict(tiny_cfg, train=dict(tiny_cfg["train"], freeze=["backbone"])), [sim_vlp16], [], tmp_path / "bad",
+            progress=False, max_steps=1)
+
+
 def test_warm_start_converts_centred_temporal_taps_to_causal_ones(tmp_path, tiny_cfg):
     """tiny -> tiny-stream: the block convs' 3x3x3x3 centred kernels (t offsets -1, 0, +1; x
     fastest, t slowest) become 3x3x3x2 causal ones (t offsets -1, 0): their first 2 x 27 taps;
