@@ -223,8 +223,8 @@ INSMOS_INLINE void dense_task(const DenseJob& j, int64_t q0, int tq, float* acc,
 }
 
 /// Block width (pixels per task) of each ISA: 2 column blocks of its micro-kernel (generic 4 × 4
-/// lanes, AVX2 3 × 8, AVX-512 4 × 16).
-constexpr int kTqGeneric = 64, kTqAvx2 = 48, kTqAvx512 = 128;
+/// lanes, AVX2 3 × 8 (4 × 8 for the narrow heads), AVX-512 4 × 16).
+constexpr int kTqGeneric = 64, kTqAvx2 = 48, kTqAvx2Narrow = 64, kTqAvx512 = 128;
 
 /// Columns of a panel: the widest column block of any ISA (AVX-512: 4 × 16).
 constexpr int kPanelColumns = 64;
@@ -240,6 +240,12 @@ INSMOS_TARGET_AVX2 void dense_avx2(const DenseJob& j, int64_t q0, float* acc, co
                                    int64_t src_q0, const KernelPair* id, float* panel) {
   dense_task<simd::v8, 3, 4, true>(j, q0, kTqAvx2, acc, src, plane, src_q0, id, panel);
 }
+/// The 1×1 heads (fewer than kPanelMinRows outputs): in place, 2 rows × 32 columns, as before the
+/// panels (the 4 × 24 block measured slower there, bench_kernels "conv1x1 256->8").
+INSMOS_TARGET_AVX2 void dense_avx2_narrow(const DenseJob& j, int64_t q0, float* acc, const float* src, int64_t plane,
+                                          int64_t src_q0, const KernelPair* id, float* panel) {
+  dense_task<simd::v8, 4, 2, false>(j, q0, kTqAvx2Narrow, acc, src, plane, src_q0, id, panel);
+}
 INSMOS_TARGET_AVX512 void dense_avx512(const DenseJob& j, int64_t q0, float* acc, const float* src, int64_t plane,
                                        int64_t src_q0, const KernelPair* id, float* panel) {
   // in place: this path ran at ~95 GFLOP/s a core without panels (docs/KERNELS.md), and the
@@ -248,15 +254,25 @@ INSMOS_TARGET_AVX512 void dense_avx512(const DenseJob& j, int64_t q0, float* acc
 }
 #endif
 
-void select(DenseFn& fn, int& tq) {
+void select(int c_out, DenseFn& fn, int& tq) {
   fn = dense_generic;
   tq = kTqGeneric;
 #if INSMOS_X86_DISPATCH
   switch (kernel_isa()) {
     case KernelIsa::kAvx512: fn = dense_avx512; tq = kTqAvx512; break;
-    case KernelIsa::kAvx2: fn = dense_avx2; tq = kTqAvx2; break;
+    case KernelIsa::kAvx2:
+      if (c_out >= kPanelMinRows) {
+        fn = dense_avx2;
+        tq = kTqAvx2;
+      } else {
+        fn = dense_avx2_narrow;
+        tq = kTqAvx2Narrow;
+      }
+      break;
     default: break;
   }
+#else
+  (void)c_out;
 #endif
 }
 
@@ -266,7 +282,7 @@ void select(DenseFn& fn, int& tq) {
 void run_dense(DenseJob& j, const float* src, int64_t plane, int64_t src_len, ThreadPool* pool) {
   DenseFn fn;
   int tq;
-  select(fn, tq);
+  select(j.c_out, fn, tq);
   const int64_t n_blocks = (j.n_q + tq - 1) / tq;
   int64_t max_shift = 0;
   for (int t = 0; t < j.taps; ++t) max_shift = std::max(max_shift, j.shift[t]);
