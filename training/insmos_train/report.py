@@ -65,18 +65,17 @@ def test_table(model, sequences, work, offline, last=None, first=0) -> tuple[str
     return "\n".join([header, *rows, total]), merged
 
 
-def warmup_table(model, sequences, work, last, warmup) -> str:
+def warmup_table(model, sequences, work, last, warmup, full_all: list[dict]) -> str:
     """Per test sequence, the moving IoU (Python, + refinement) of the first ``warmup`` scans, whose
     windows are still filling as after every start or reset, against the full-window scans of the
-    main table, and their ratio (issue 16 asks for at least 0.9)."""
-    lines = ["| test sequence | scans 0.." + f"{warmup - 1} | IoU, first scans | IoU, full windows | ratio |",
+    main table (``full_all``: its Python results, in the order of ``sequences``), and their ratio
+    (issue 16 asks for at least 0.9)."""
+    lines = [f"| test sequence | scans 0..{warmup - 1} | IoU, first scans | IoU, full windows | ratio |",
              "|---|---|---|---|---|"]
-    early_all, full_all = [], []
-    for seq in sequences:
-        out = predictions(model, seq, work, last=last)
-        early, full = evaluate(out, seq, 0, warmup), evaluate(out, seq, warmup)
+    early_all = []
+    for seq, full in zip(sequences, full_all):
+        early = evaluate(predictions(model, seq, work, last=last), seq, 0, warmup)
         early_all.append(early)
-        full_all.append(full)
         ratio = early["moving_iou"] / full["moving_iou"] if full["moving_iou"] else float("nan")
         lines.append(f"| {Path(seq).name} ({_scenario(seq)}) | {early['scans']} | {_fmt(early['moving_iou'])} | "
                      f"{_fmt(full['moving_iou'])} | {_fmt(ratio, 2)} |")
@@ -389,7 +388,7 @@ def write_report(model, data_root, out_md, work, figures, offline=None, ablation
                   f"Scans 0..{warmup - 1} of every test sequence, which the tables above leave out: their windows are "
                   "still filling, as after every start or reset of the node. The same Python predictions (+ refinement) "
                   "as the main table; the ratio is the first scans' IoU over the full windows'.\n",
-                  warmup_table(model, test, work, last, warmup), ""]
+                  warmup_table(model, test, work, last, warmup, merged["python"]), ""]
     if second_test:
         parts += ["## A second test split, untouched\n",
                   f"The `test2` split of the recipe (the same four hdl64 scenes, new seeds) was simulated after "

@@ -122,7 +122,8 @@ struct DenseJob {
 /// every sum still runs over ci = 0, 1, … in order.
 constexpr int kPanelDepth = 64;
 /// A panel is copied once and read by every output row, so it pays from a few dozen rows on:
-/// below this (the 1×1 heads: 3 and 8 rows) the source is read in place (bench_kernels).
+/// below this (the 1×1 heads: 3 and 8 rows) `select` picks a kernel that reads the source in
+/// place (bench_kernels).
 constexpr int kPanelMinRows = 24;
 
 /// acc[co][0 : tq] += Σ_ci A_t[co][ci] · src[ci][src_q0 + shift_t + (0 : tq)].
@@ -137,7 +138,7 @@ INSMOS_INLINE void dense_tap(const DenseJob& j, int t, int tq, float* acc, const
   constexpr int CB = simd::Lanes<V>::value * NV;
   const float* a = j.a + static_cast<int64_t>(t) * j.c_out * j.c_in;
   const float* s = src + (src_q0 + j.shift[t]);
-  if (!kPack || j.c_out < kPanelMinRows) {  // too few output rows to pay for the copy (the heads)
+  if constexpr (!kPack) {
     for (int cb = 0; cb < tq; cb += CB) simd::rows<V, NV, R>(a, j.c_in, j.c_in, s + cb, plane, ident, j.c_out, acc + cb, tq, 0);
     return;
   }
@@ -233,6 +234,10 @@ using DenseFn = void (*)(const DenseJob&, int64_t, float*, const float*, int64_t
 
 void dense_generic(const DenseJob& j, int64_t q0, float* acc, const float* src, int64_t plane, int64_t src_q0,
                    const KernelPair* id, float* panel) {
+  dense_task<simd::v4, 4, 2, false>(j, q0, kTqGeneric, acc, src, plane, src_q0, id, panel);
+}
+void dense_generic_packed(const DenseJob& j, int64_t q0, float* acc, const float* src, int64_t plane, int64_t src_q0,
+                          const KernelPair* id, float* panel) {
   dense_task<simd::v4, 4, 2, true>(j, q0, kTqGeneric, acc, src, plane, src_q0, id, panel);
 }
 #if INSMOS_X86_DISPATCH
@@ -254,25 +259,25 @@ INSMOS_TARGET_AVX512 void dense_avx512(const DenseJob& j, int64_t q0, float* acc
 }
 #endif
 
-void select(int c_out, DenseFn& fn, int& tq) {
-  fn = dense_generic;
+/// The kernel, its block width, and whether it reads the source through panels (which it does
+/// from kPanelMinRows output channels on, except on AVX-512).
+void select(int c_out, DenseFn& fn, int& tq, bool& packs) {
+  packs = c_out >= kPanelMinRows;
+  fn = packs ? dense_generic_packed : dense_generic;
   tq = kTqGeneric;
 #if INSMOS_X86_DISPATCH
   switch (kernel_isa()) {
-    case KernelIsa::kAvx512: fn = dense_avx512; tq = kTqAvx512; break;
+    case KernelIsa::kAvx512:
+      fn = dense_avx512;
+      tq = kTqAvx512;
+      packs = false;
+      break;
     case KernelIsa::kAvx2:
-      if (c_out >= kPanelMinRows) {
-        fn = dense_avx2;
-        tq = kTqAvx2;
-      } else {
-        fn = dense_avx2_narrow;
-        tq = kTqAvx2Narrow;
-      }
+      fn = packs ? dense_avx2 : dense_avx2_narrow;
+      tq = packs ? kTqAvx2 : kTqAvx2Narrow;
       break;
     default: break;
   }
-#else
-  (void)c_out;
 #endif
 }
 
@@ -282,7 +287,8 @@ void select(int c_out, DenseFn& fn, int& tq) {
 void run_dense(DenseJob& j, const float* src, int64_t plane, int64_t src_len, ThreadPool* pool) {
   DenseFn fn;
   int tq;
-  select(j.c_out, fn, tq);
+  bool packs;
+  select(j.c_out, fn, tq, packs);
   const int64_t n_blocks = (j.n_q + tq - 1) / tq;
   int64_t max_shift = 0;
   for (int t = 0; t < j.taps; ++t) max_shift = std::max(max_shift, j.shift[t]);
@@ -294,7 +300,7 @@ void run_dense(DenseJob& j, const float* src, int64_t plane, int64_t src_len, Th
     auto& a = acc[worker];
     if (a.empty()) a.resize(static_cast<size_t>(j.c_out) * tq);
     auto& pn = panel[worker];
-    if (pn.empty()) pn.resize(static_cast<size_t>(kPanelDepth) * kPanelColumns);
+    if (packs && pn.empty()) pn.resize(static_cast<size_t>(kPanelDepth) * kPanelColumns);
     for (int64_t b = b0; b < b1; ++b) {
       const int64_t q0 = b * tq;
       if (q0 + tq + max_shift <= src_len) {

@@ -13,6 +13,7 @@ LiDAR pose of scan i in the odometry frame: inv(Tr) · inv(P_0) · P_i · Tr.
 """
 from __future__ import annotations
 
+import functools
 import os
 from pathlib import Path
 
@@ -220,7 +221,7 @@ class Sequence:
     def has_boxes(self, i: int) -> bool:
         return (self.dir / "boxes" / f"{self.frames[i]}.txt").exists()
 
-    @property
+    @functools.cached_property
     def boxes_complete(self) -> bool:
         """Whether boxes/ holds every object of its scans. ``train.py autolabel`` (which writes
         ``autolabel.json``) boxes the moving tracks only: trained on them, the detector would learn
