@@ -39,7 +39,7 @@ import torch
 from tqdm import tqdm
 
 from .data.boxes import read_boxes
-from .data.kitti import Sequence
+from .data.kitti import MOS_MOVING, MOS_UNLABELED, Sequence
 from .decision import Decision
 from .export import load_exported, portable_path
 from .metrics import AP_IOU, BevAP, MovingIoU
@@ -76,8 +76,23 @@ class ScanRecord:
         return self.members[z_lift]
 
 
-def collect(model, sequences, warmup: int, scans: int | None, progress: bool = True) -> list[list[ScanRecord]]:
-    """One network pass over scans 0 .. warmup + scans - 1 of every sequence."""
+def scan_truth(seq: Sequence, i: int, n_points: int, min_confidence: float) -> np.ndarray:
+    """MOS classes of scan i; with ``min_confidence`` > 0 the points of an autolabelled scan
+    (``confidence/``) below it are unlabeled, which no score counts (as ``fit
+    --min-label-confidence`` ignores them in the loss)."""
+    if not seq.has_labels(i):
+        return np.zeros(n_points, np.int64)
+    truth = seq.mos_labels(i)
+    if min_confidence > 0 and seq.has_confidence(i):
+        truth = np.where(seq.confidence(i, n_points) < min_confidence, MOS_UNLABELED, truth)
+    return truth
+
+
+def collect(model, sequences, warmup: int, scans: int | None, progress: bool = True,
+            min_confidence: float = 0.0) -> list[list[ScanRecord]]:
+    """One network pass over scans 0 .. warmup + scans - 1 of every sequence. The true boxes of
+    a sequence whose boxes are incomplete (autolabelled: the moving tracks only) are not kept:
+    every parked car would count as a false box."""
     records = []
     for seq_dir in sequences:
         seq = Sequence(seq_dir)
@@ -92,13 +107,13 @@ def collect(model, sequences, warmup: int, scans: int | None, progress: bool = T
             r = segmenter.process(points, seq.pose(i), seq.time(i))
             labelled = seq.has_labels(i)
             counted = labelled and i >= warmup
-            truth = seq.mos_labels(i) if labelled else np.zeros(len(points), np.int64)
+            truth = scan_truth(seq, i, len(points), min_confidence)
             v = r.valid
             rows.append(ScanRecord(
                 xyz=points[v, :3], heads=torch.from_numpy(r.head_probability[v]), argmax=r.network_moving[v],
-                truth=truth[v], missed_moving=int((truth[~v] == 2).sum()), boxes=r.boxes, pose=seq.pose(i),
+                truth=truth[v], missed_moving=int((truth[~v] == MOS_MOVING).sum()), boxes=r.boxes, pose=seq.pose(i),
                 counted=counted, full_window=r.window_scans == segmenter.window.n_scans,
-                truth_boxes=seq.boxes(i) if counted else None))
+                truth_boxes=seq.boxes(i) if counted and seq.boxes_complete else None))
         records.append(rows)
     return records
 
@@ -185,7 +200,7 @@ def choose_box_scores(pairs, classes, current) -> dict:
 
 
 def counted_box_pairs(records: list[list[ScanRecord]]) -> list[tuple[dict, dict]]:
-    return [(r.boxes, r.truth_boxes) for rows in records for r in rows if r.counted]
+    return [(r.boxes, r.truth_boxes) for rows in records for r in rows if r.counted and r.truth_boxes is not None]
 
 
 def predicted_box_pairs(sequences, predictions, warmup: int, scans: int | None) -> list[tuple[dict, dict]]:
@@ -198,6 +213,8 @@ def predicted_box_pairs(sequences, predictions, warmup: int, scans: int | None) 
     pairs = []
     for seq_dir, pred in zip(sequences, predictions):
         seq = Sequence(seq_dir)
+        if not seq.boxes_complete:
+            continue
         last = len(seq) if scans is None else min(len(seq), warmup + scans)
         for i in range(warmup, last):
             if not seq.has_labels(i):
@@ -217,12 +234,30 @@ def provenance(val_sequences) -> dict:
     return dict(data_root=data_root.name, validation=[portable_path(p, data_root) for p in resolved])
 
 
+def box_choice(model, val_sequences, pairs, warmup: int, scans: int | None, boxes_from: str) -> dict:
+    """The per-class min_box_score chosen on ``pairs``; none (every validation sequence
+    autolabelled, whose boxes are the moving tracks only): the model's values are kept."""
+    classes = model.cfg["detector"]["classes"]
+    current = min_box_scores(model.cfg)
+    if not pairs:
+        return dict(provenance(val_sequences), warmup=warmup, scans=scans, scans_counted=0,
+                    boxes_from="kept: no validation sequence with complete boxes (autolabelled ones box the "
+                               "moving tracks only)",
+                    min_box_score=[float(current[k]) for k in range(len(classes))],
+                    box_tables={name: [] for name in classes}, box_criterion="none")
+    return dict(provenance(val_sequences), warmup=warmup, scans=scans, scans_counted=len(pairs),
+                boxes_from=boxes_from, **choose_box_scores(pairs, classes, current))
+
+
 def calibrate(model_json, val_sequences, warmup: int = 9, scans: int | None = 40, write: bool = False,
-              progress: bool = True, boxes_only: bool = False, predictions=None) -> dict:
+              progress: bool = True, boxes_only: bool = False, predictions=None, min_confidence: float = 0.0) -> dict:
     """Scores every candidate, returns the table and the choice; ``write`` stores the choice.
     ``boxes_only``: only the per-class min_box_score (the decision and refinement stay);
     with ``predictions`` (a folder per sequence, predicted_box_pairs) it reads their boxes
-    instead of running the network."""
+    instead of running the network. Validation sequences may be autolabelled (``train.py
+    autolabel``: no labels needed): their moving labels count, their points below
+    ``min_confidence`` do not, and their boxes (the moving tracks only) take no part in the box
+    choice."""
     model_json = Path(model_json)
     model = load_exported(model_json)
     if predictions is not None and not boxes_only:
@@ -230,16 +265,17 @@ def calibrate(model_json, val_sequences, warmup: int = 9, scans: int | None = 40
     if not model.cfg["detector"]["enabled"]:
         raise ValueError(f"calibrate: {model_json} has no detector (detector.enabled false): no boxes to choose on")
     if predictions is None:
-        records = collect(model, val_sequences, warmup, scans, progress)
+        records = collect(model, val_sequences, warmup, scans, progress, min_confidence)
+        if not any(r.counted for rows in records for r in rows):
+            raise ValueError("calibrate: no labelled scan from --warmup on in the validation sequences")
         pairs = counted_box_pairs(records)
     else:
         pairs = predicted_box_pairs(val_sequences, predictions, warmup, scans)
-    if not pairs:
-        raise ValueError("calibrate: no labelled scan from --warmup on in the validation sequences")
-    classes = model.cfg["detector"]["classes"]
-    boxes = dict(provenance(val_sequences), warmup=warmup, scans=scans, scans_counted=len(pairs),
-                 boxes_from="network pass" if predictions is None else "predictions",
-                 **choose_box_scores(pairs, classes, min_box_scores(model.cfg)))
+        if not pairs:
+            raise ValueError("calibrate: no labelled scan with complete boxes from --warmup on in the validation "
+                             "sequences (autolabelled ones box the moving tracks only)")
+    boxes = box_choice(model, val_sequences, pairs, warmup, scans,
+                       "network pass" if predictions is None else "predictions")
     if boxes_only:
         result = dict(boxes=boxes, boxes_only=True)
         if write:
@@ -253,7 +289,9 @@ def calibrate(model_json, val_sequences, warmup: int = 9, scans: int | None = 40
     best = max(refined, key=lambda row: row["iou"])  # first of equals: the better decision, the model's own values
     chosen = table[best["decision"]]
     result = dict(
-        **provenance(val_sequences), warmup=warmup, scans=scans,
+        **provenance(val_sequences), warmup=warmup, scans=scans, min_label_confidence=min_confidence,
+        autolabelled=[name for name, d in zip(provenance(val_sequences)["validation"], val_sequences)
+                      if not Sequence(d).boxes_complete],
         scans_counted=sum(r.counted for rows in records for r in rows),
         decisions=[dict(describe=describe(row["decision"]), **row["decision"].to_cfg(), iou=row["iou"]) for row in table],
         chosen=chosen["decision"].to_cfg(), network_iou=chosen["iou"], argmax_iou=table[0]["iou"],
@@ -289,6 +327,9 @@ def write_choice(model_json: Path, result: dict) -> None:
 
 
 def format_boxes(boxes: dict) -> list[str]:
+    if not boxes["scans_counted"]:
+        return [f"boxes: {boxes['boxes_from']}; min_box_score kept: " + ", ".join(
+            f"{n} {t:g}" for n, t in zip(boxes["box_tables"], boxes["min_box_score"]))]
     lines = [f"boxes: {boxes['scans_counted']} counted scans of {', '.join(boxes['validation'])}; "
              f"{boxes['box_criterion']}", "",
              "| class | min_box_score | boxes | true | precision | recall | F1 |", "|---|---|---|---|---|---|---|"]
@@ -307,8 +348,10 @@ def format_boxes(boxes: dict) -> list[str]:
 def format_result(result: dict) -> str:
     if result.get("boxes_only"):
         return "\n".join(format_boxes(result["boxes"]))
+    autolabelled = (f"; autolabelled: {', '.join(result['autolabelled'])} (points of label confidence below "
+                    f"{result['min_label_confidence']:g} not counted)" if result.get("autolabelled") else "")
     lines = [f"validation: {', '.join(result['validation'])}; {result['scans_counted']} counted scans "
-             f"(from scan {result['warmup']} on)", "", "| decision | moving IoU, network |", "|---|---|"]
+             f"(from scan {result['warmup']} on){autolabelled}", "", "| decision | moving IoU, network |", "|---|---|"]
     lines += [f"| {row['describe']} | {row['iou']:.3f} |" for row in result["decisions"]]
     lines += ["", f"the {TOP_DECISIONS} best decisions are scored with every refinement candidate", "",
               "| decision | refinement beta0 | theta1 | alpha_static | moving IoU, + refinement |", "|---|---|---|---|---|"]

@@ -156,7 +156,8 @@ def _calibrate(args) -> int:
     from .calibrate import calibrate, format_result
 
     result = calibrate(args.model, args.val_sequences, warmup=args.warmup, scans=args.scans, write=args.write,
-                       boxes_only=args.boxes_only, predictions=args.predictions)
+                       boxes_only=args.boxes_only, predictions=args.predictions,
+                       min_confidence=args.min_label_confidence)
     print(format_result(result))
     print(f"wrote the choice into {args.model}" if args.write else "(not written: add --write)")
     return 0
@@ -325,7 +326,8 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("calibrate", help="choose an exported model's decision threshold and refinement beta0, theta1, alpha_static on "
                                          "validation sequences (docs/TRAINING.md, Calibration) and write them into its .json")
     c.add_argument("--model", required=True, help="exported NAME.json")
-    c.add_argument("val_sequences", nargs="+", help="validation sequence folders (SemanticKITTI layout, labelled)")
+    c.add_argument("val_sequences", nargs="+", help="validation sequence folders (SemanticKITTI layout, labelled or "
+                                                    "autolabelled: train.py autolabel, whose boxes take no part)")
     c.add_argument("--warmup", type=int, default=9, help="scans run but not counted at the start of each sequence")
     c.add_argument("--scans", type=int, default=40, help="counted scans a sequence (from --warmup on)")
     c.add_argument("--write", action="store_true", help="store the choice in the model's .json")
@@ -335,6 +337,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --boxes-only: the boxes of earlier runs, PRED/boxes/*.txt, one folder per validation "
                         "sequence in their order (predict or insmos_offline with --min-box-score CLASS=0 for every "
                         "class), instead of a network pass")
+    c.add_argument("--min-label-confidence", type=float, default=0.0, metavar="C",
+                   help="points of an autolabelled validation sequence (train.py autolabel) whose confidence is "
+                        "below C are not counted, as fit --min-label-confidence ignores them (0: every point)")
     c.set_defaults(run=_calibrate)
 
     i = sub.add_parser("init", help="export an untrained model (random weights), e.g. for tests")
