@@ -104,7 +104,8 @@ def _fit(args) -> int:
         import torch
         torch.set_num_threads(args.threads)
     fit(cfg, args.train, args.val, args.out, device=args.device, resume=args.resume,
-        progress=not args.quiet, max_steps=args.max_steps, init=args.init)
+        progress=not args.quiet, max_steps=args.max_steps, init=args.init,
+        explicit=[item.partition("=")[0] for item in args.set or []])
     return 0
 
 

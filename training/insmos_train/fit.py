@@ -166,6 +166,39 @@ def convert_taps(weight: torch.Tensor, source: Kernel, target: Kernel) -> torch.
     return weight[torch.tensor(rows, dtype=torch.long)].clone()
 
 
+# What `train.py calibrate` chooses (config paths); a fine-tune starts with its init's values.
+CALIBRATED_KEYS = ("decision", "refinement.beta0", "refinement.theta1", "refinement.alpha_static",
+                   "detector.min_box_score")
+
+
+def inherit_calibration(cfg: dict, init, explicit=()) -> str | None:
+    """A fine-tune of an exported model (``--init M.json``) starts with M's calibration: its
+    decision rule, refinement beta0 / theta1 / alpha_static and per-class min_box_score, except the
+    keys in ``explicit`` (given with --set). Without it the exported fine-tune would label by
+    argmax, which with the 5x moving weight calls far too much moving (docs/TRAINING.md,
+    "Calibration"), until it is calibrated; M's values are the better guess where no labelled
+    data of the new sensor is at hand. Returns M's name when anything was taken, else None."""
+    if init is None or Path(init).suffix != ".json":
+        return None
+    source = json.loads(Path(init).read_text()).get("config", {})
+    taken = False
+    for key in CALIBRATED_KEYS:
+        if any(e == key or e.startswith(key + ".") for e in explicit):
+            continue
+        section, _, leaf = key.partition(".")
+        src = source.get(section)
+        if src is None or (leaf and (leaf not in src or section not in cfg)):
+            continue
+        if section == "detector" and src.get("classes") != cfg[section].get("classes"):
+            continue
+        if leaf:
+            cfg[section][leaf] = json.loads(json.dumps(src[leaf]))
+        else:
+            cfg[section] = json.loads(json.dumps(src))
+        taken = True
+    return Path(init).name if taken else None
+
+
 FREEZABLE = ("motion_net", "detector", "fusion")
 
 
@@ -183,8 +216,11 @@ def frozen_modules(tcfg: dict) -> list[str]:
 
 
 def fit(cfg: dict, train_roots, val_roots, out_dir, device="auto", resume=False, progress=True,
-        max_steps: int | None = None, init: str | None = None) -> dict:
+        max_steps: int | None = None, init: str | None = None, explicit=()) -> dict:
+    """``explicit``: the config keys given on the command line (--set), which an exported
+    ``init``'s calibration does not replace (inherit_calibration)."""
     ctx = Distributed(device)
+    inherited = inherit_calibration(cfg, init, explicit)
     tcfg = cfg["train"]
     seed_everything(int(tcfg["seed"]) + ctx.rank)
     out_dir = Path(out_dir)
@@ -268,6 +304,8 @@ def fit(cfg: dict, train_roots, val_roots, out_dir, device="auto", resume=False,
             improved = row.get("val_moving_iou", -1.0) > best
             best = max(best, row.get("val_moving_iou", -1.0))
             info = dict(epoch=epoch, best_val_moving_iou=best, **{k: v for k, v in row.items() if k != "epoch"})
+            if inherited:
+                info["calibration_inherited_from"] = inherited
             save_checkpoint(out_dir / "last.pt", model, optimizer, scheduler, **info)
             if improved or val_loader is None:
                 save_checkpoint(out_dir / "best.pt", model, **info)

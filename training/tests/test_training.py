@@ -1,5 +1,6 @@
 """Training: a tiny run that learns a short simulated sequence, resume, and a 2-process DDP run."""
 import csv
+import json
 import os
 import shutil
 import subprocess
@@ -11,8 +12,8 @@ import torch
 
 from insmos_train.dataset import WindowDataset, moving_share
 from insmos_train.config import load_config
-from insmos_train.export import export_model, exported_tensors, load_checkpoint, load_exported
-from insmos_train.fit import fit, warm_start
+from insmos_train.export import export_model, exported_tensors, load_any, load_checkpoint, load_exported
+from insmos_train.fit import fit, inherit_calibration, warm_start
 from insmos_train.network import InsMOS
 
 TRAIN_PY = Path(__file__).resolve().parents[1] / "train.py"
@@ -99,6 +100,36 @@ def test_a_frozen_module_keeps_its_weights_and_batch_norm_statistics(tmp_path, s
     with pytest.raises(ValueError, match="freezable"):
         fit(dict(tiny_cfg, train=dict(tiny_cfg["train"], freeze=["backbone"])), [sim_vlp16], [], tmp_path / "bad",
             progress=False, max_steps=1)
+
+
+def test_a_fine_tune_of_an_exported_model_starts_with_its_calibration(tmp_path, sim_vlp16, tiny_cfg):
+    """fit --init M.json: the checkpoint (and so its export) labels with M's decision rule,
+    refinement values and min_box_score, not by argmax, and says where they came from; a key
+    given with --set stays the caller's; a .pt init (no calibration) leaves the config alone."""
+    torch.manual_seed(5)
+    start, _ = export_model(InsMOS(tiny_cfg).eval(), tmp_path / "start.json")
+    header = json.loads(start.read_text())
+    header["config"]["decision"] = dict(rule="threshold", moving_threshold=0.8, motion_head_weight=0.5)
+    header["config"]["refinement"].update(beta0=0.9, theta1=4, alpha_static=0.6)
+    header["config"]["detector"]["min_box_score"] = [0.35, 0.4, 0.2]
+    start.write_text(json.dumps(header))
+    cfg = dict(tiny_cfg, train=dict(tiny_cfg["train"], epochs=1))
+    fit(json.loads(json.dumps(cfg)), [sim_vlp16], [], tmp_path / "run", progress=False, max_steps=1, init=str(start))
+    state = load_checkpoint(tmp_path / "run" / "last.pt", map_location="cpu")
+    assert state["info"]["calibration_inherited_from"] == "start.json"
+    exported, _ = export_model(load_any(tmp_path / "run" / "last.pt"), tmp_path / "fine.json")
+    fine = json.loads(exported.read_text())["config"]
+    assert fine["decision"] == header["config"]["decision"]
+    assert {k: fine["refinement"][k] for k in ("beta0", "theta1", "alpha_static")} == dict(beta0=0.9, theta1=4, alpha_static=0.6)
+    assert fine["detector"]["min_box_score"] == [0.35, 0.4, 0.2]
+    assert fine["refinement"]["alpha0"] == tiny_cfg["refinement"]["alpha0"]  # what calibrate does not choose stays
+    mine = dict(rule="threshold", moving_threshold=0.6, motion_head_weight=0.0)
+    explicit = dict(json.loads(json.dumps(cfg)), decision=mine)  # as --set decision=... gives it
+    assert inherit_calibration(explicit, start, explicit=["decision"]) == "start.json"
+    assert explicit["decision"] == mine
+    assert explicit["detector"]["min_box_score"] == [0.35, 0.4, 0.2]
+    untouched = json.loads(json.dumps(cfg))
+    assert inherit_calibration(untouched, tmp_path / "run" / "last.pt") is None and untouched == cfg
 
 
 def test_warm_start_converts_centred_temporal_taps_to_causal_ones(tmp_path, tiny_cfg):
