@@ -654,6 +654,46 @@ TEST(SparseDeterminism, BitIdenticalForAnyTileSizeAndFmaIsa) {
     }
 }
 
+TEST(SparseDeterminism, FmaTilesAreTheScalarFmaChainForEveryColumnBlock) {
+  // The register blocking (rows × column vectors, chosen from c_out) changes nothing of an output
+  // element's arithmetic: taps in order, within a tap the input channels in order, one FMA each,
+  // then the bias. So every FMA ISA equals this scalar std::fma chain bit for bit, for widths that
+  // take each column block (1, 2, 3, 4 vectors) and several blocks a row.
+  IsaGuard guard;
+  const auto coords = random_sites(3, 3000, 14, {1, 1, 1, 1}, std::nullopt, 71);
+  const int64_t n = coords.size() / 3;
+  const int ci = 13;
+  const FeatureMatrix x = random_feats(n, ci, 72);
+  CoordinateManager m;
+  const int id = m.add(3, coords, {1, 1, 1, 1});
+  const KernelMap& map = m.submanifold_map(id, Kernel::cube(3, 3));
+  bool tested = false;
+  for (KernelIsa isa : available_isas()) {
+    if (isa == KernelIsa::kGeneric) continue;  // mul + add, not one FMA
+    set_kernel_isa(isa);
+    for (int co : {8, 16, 24, 32, 48, 64, 96, 128}) {
+      const ConvWeight w = random_weight(map.volume, ci, co, 73 + co);
+      std::vector<float> acc(static_cast<size_t>(map.n_out * co), 0.0f);
+      for (int k = 0; k < map.volume; ++k)
+        for (int64_t h = 0; h < map.tap_pairs(k); ++h) {
+          const KernelPair pr = map.tap(k)[h];
+          const float* in = x.data() + static_cast<int64_t>((*map.in_order)[pr.in]) * ci;
+          float* a = acc.data() + static_cast<int64_t>(pr.out) * co;
+          for (int c = 0; c < co; ++c)
+            for (int j = 0; j < ci; ++j)
+              a[c] = std::fma(in[j], w.weight[(static_cast<int64_t>(k) * ci + j) * co + c], a[c]);
+        }
+      FeatureMatrix ref(map.n_out, co);
+      for (int64_t p = 0; p < map.n_out; ++p)
+        for (int c = 0; c < co; ++c)
+          ref.data()[static_cast<int64_t>((*map.out_order)[p]) * co + c] = acc[p * co + c] + w.bias[c];
+      EXPECT_TRUE(bit_equal(apply_kernel_map(map, x, w), ref)) << "c_out " << co << " isa " << kernel_isa_name(isa);
+      tested = true;
+    }
+  }
+  if (!tested) GTEST_SKIP() << "no FMA kernel ISA on this CPU";
+}
+
 TEST(SparseCache, KernelMapsAreCachedPerSetAndKernel) {
   CoordinateManager m;
   const auto coords = random_sites(4, 300, 3, {1, 1, 1, 1}, std::nullopt, 41);

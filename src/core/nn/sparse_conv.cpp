@@ -185,7 +185,7 @@ void tile_generic(const TileJob& j, int64_t t, float* acc, KernelPair* ident) {
 }
 #if INSMOS_X86_DISPATCH
 INSMOS_TARGET_AVX2 void tile_avx2(const TileJob& j, int64_t t, float* acc, KernelPair* ident) {
-  tile_dispatch<simd::v8, 8, 4, 3, 2>(j, t, acc, ident);
+  tile_dispatch<simd::v8, 8, 4, 4, 3>(j, t, acc, ident);
 }
 INSMOS_TARGET_AVX512 void tile_avx512(const TileJob& j, int64_t t, float* acc, KernelPair* ident) {
   if (j.co % 16 == 0)
