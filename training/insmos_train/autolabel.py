@@ -29,7 +29,9 @@ through the part it is about to leave (the back of a car driving away). Then, pe
    metres, across gaps of up to ``max_gap`` scans. A track is *moving* when it has at least
    ``min_track_scans`` candidates, a mean share of at least ``min_track_share`` and its centroid
    travels at least ``min_travel`` m at ``min_speed`` m/s or more (static pockets on bushes and
-   poles come and go in place); each of its candidates counts only where the track's speed over
+   poles come and go in place), and its candidates are on average at most
+   ``max_track_static_share`` clearly static (a parked car that a sparse sensor's rings see
+   through here and there is a surface for most scans elsewhere); each of its candidates counts only where the track's speed over
    ``speed_window`` s each side is ``min_speed`` or more (a car waiting at a light is static there).
 5. **Labels and boxes.** Each moving candidate gets an oriented box (heading from the track's
    travel, tight extents, down to the lowest points within ``floor_search`` of it; class guessed
@@ -96,6 +98,8 @@ class AutolabelConfig:
     max_gap: int = 2             # scans a track may miss
     min_track_scans: int = 3
     min_track_share: float = 0.1
+    max_track_static_share: float = 0.45  # a track more clearly static than this on average is not
+                                          # moving (parked cars that a sparse sensor's rings see through)
     min_travel: float = 0.5      # m: centroid travel over the track
     min_speed: float = 0.3       # m/s: over the track, and over speed_window s each side of a scan
     speed_window: float = 0.3    # s
@@ -328,6 +332,8 @@ class Candidate:
     members: np.ndarray   # indices into the scan's valid points
     centroid: np.ndarray  # (3,) odometry frame
     share: float          # evident share of its points
+    static_share: float = 0.0  # share of its points clearly static (never seen through, a surface
+                               # for min_static_surface scans)
 
 
 def scan_candidates(t: int, xyz: np.ndarray, ground: np.ndarray, evidence: ScanEvidence, pose: np.ndarray,
@@ -363,7 +369,8 @@ def scan_candidates(t: int, xyz: np.ndarray, ground: np.ndarray, evidence: ScanE
         if len(members) < cfg.ego_max_points and np.linalg.norm(xyz[members, :2].mean(axis=0)) < cfg.ego_radius:
             continue
         world = xyz[members] @ pose[:3, :3].T + pose[:3, 3]
-        out.append(Candidate(t, members, world.mean(axis=0), float(evident[members].mean())))
+        out.append(Candidate(t, members, world.mean(axis=0), float(evident[members].mean()),
+                             float(static[members].mean())))
     return out
 
 
@@ -411,7 +418,11 @@ class Track:
     def moving(self, cfg: AutolabelConfig) -> bool:
         metres, speed = self.travel()
         return (len(self.candidates) >= cfg.min_track_scans and self.share() >= cfg.min_track_share
+                and self.static_share() <= cfg.max_track_static_share
                 and metres >= cfg.min_travel and speed >= cfg.min_speed)
+
+    def static_share(self) -> float:
+        return float(np.mean([c.static_share for c in self.candidates]))
 
     def confidence(self, cfg: AutolabelConfig) -> float:
         metres, _ = self.travel()

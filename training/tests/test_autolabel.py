@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from insmos_train.autolabel import (AutolabelConfig, autolabel_sequence, checked_sequence, collect_evidence,
-                                    connected_components, voxel_cells)
+from insmos_train.autolabel import (AutolabelConfig, Candidate, Track, autolabel_sequence, checked_sequence,
+                                    collect_evidence, connected_components, voxel_cells)
 from insmos_train.baseline import FreeSpaceConfig, baseline_sequence
 from insmos_train.data.kitti import read_label, write_poses, write_scan, write_times
 from insmos_train.evaluate import evaluate
@@ -77,6 +77,26 @@ def test_connected_components_link_neighbouring_voxels_only():
     xyz = np.array([[0.1, 0.1, 0.1], [0.6, 0.1, 0.1], [1.1, 0.6, 0.6], [3.0, 0.0, 0.0], [3.2, 0.1, 0.0]])
     labels = connected_components(voxel_cells(xyz, cfg))
     assert labels[0] == labels[1] == labels[2] and labels[3] == labels[4] and labels[0] != labels[3]
+
+
+def test_a_track_that_is_mostly_clearly_static_is_not_moving():
+    """A parked car that a sparse sensor's rings see through here and there travels (its partial
+    views shift) and has evident points, but most of its points are a surface for other scans:
+    above max_track_static_share on average it is not a mover."""
+    cfg = AutolabelConfig()
+
+    def track(static_share):
+        cands = [Candidate(t, np.arange(50), np.array([0.5 * t, 0.0, 0.0]), share=0.4, static_share=static_share)
+                 for t in range(6)]
+        k = Track([cands[0]], [0.0])
+        for t, c in enumerate(cands[1:], 1):
+            k.add(c, 0.1 * t)
+        return k
+
+    assert track(0.0).moving(cfg)
+    assert track(cfg.max_track_static_share).moving(cfg)
+    assert not track(cfg.max_track_static_share + 0.05).moving(cfg)
+    assert track(0.9).moving(cfg.with_values(max_track_static_share=1.0))  # the rule switched off
 
 
 def test_it_finds_the_simulated_movers_better_than_the_past_only_baseline(tmp_path, sim_vlp16):
