@@ -31,8 +31,9 @@ through the part it is about to leave (the back of a car driving away). Then, pe
    travels at least ``min_travel`` m at ``min_speed`` m/s or more (static pockets on bushes and
    poles come and go in place), and its candidates are on average at most
    ``max_track_static_share`` clearly static (a parked car that a sparse sensor's rings see
-   through here and there is a surface for most scans elsewhere); each of its candidates counts only where the track's speed over
-   ``speed_window`` s each side is ``min_speed`` or more (a car waiting at a light is static there).
+   through here and there is a surface for most scans elsewhere); each of its candidates counts
+   only where the track's speed over ``speed_window`` s each side is ``min_speed`` or more (a car
+   waiting at a light is static there).
 5. **Labels and boxes.** Each moving candidate gets an oriented box (heading from the track's
    travel, tight extents, down to the lowest points within ``floor_search`` of it; class guessed
    from the track's size) and every point inside it (``box_margin`` larger) at least ``box_floor``
@@ -332,8 +333,8 @@ class Candidate:
     members: np.ndarray   # indices into the scan's valid points
     centroid: np.ndarray  # (3,) odometry frame
     share: float          # evident share of its points
-    static_share: float = 0.0  # share of its points clearly static (never seen through, a surface
-                               # for min_static_surface scans)
+    static_share: float   # share of its points clearly static (never seen through, a surface for
+                          # min_static_surface scans)
 
 
 def scan_candidates(t: int, xyz: np.ndarray, ground: np.ndarray, evidence: ScanEvidence, pose: np.ndarray,

@@ -39,7 +39,7 @@ import torch
 from tqdm import tqdm
 
 from .data.boxes import read_boxes
-from .data.kitti import MOS_MOVING, MOS_UNLABELED, Sequence
+from .data.kitti import MOS_MOVING, Sequence
 from .decision import Decision
 from .export import load_exported, portable_path
 from .metrics import AP_IOU, BevAP, MovingIoU
@@ -76,18 +76,6 @@ class ScanRecord:
         return self.members[z_lift]
 
 
-def scan_truth(seq: Sequence, i: int, n_points: int, min_confidence: float) -> np.ndarray:
-    """MOS classes of scan i; with ``min_confidence`` > 0 the points of an autolabelled scan
-    (``confidence/``) below it are unlabeled, which no score counts (as ``fit
-    --min-label-confidence`` ignores them in the loss)."""
-    if not seq.has_labels(i):
-        return np.zeros(n_points, np.int64)
-    truth = seq.mos_labels(i)
-    if min_confidence > 0 and seq.has_confidence(i):
-        truth = np.where(seq.confidence(i, n_points) < min_confidence, MOS_UNLABELED, truth)
-    return truth
-
-
 def collect(model, sequences, warmup: int, scans: int | None, progress: bool = True,
             min_confidence: float = 0.0) -> list[list[ScanRecord]]:
     """One network pass over scans 0 .. warmup + scans - 1 of every sequence. The true boxes of
@@ -107,7 +95,7 @@ def collect(model, sequences, warmup: int, scans: int | None, progress: bool = T
             r = segmenter.process(points, seq.pose(i), seq.time(i))
             labelled = seq.has_labels(i)
             counted = labelled and i >= warmup
-            truth = scan_truth(seq, i, len(points), min_confidence)
+            truth = seq.counted_mos_labels(i, len(points), min_confidence)  # uncertain autolabels: not counted
             v = r.valid
             rows.append(ScanRecord(
                 xyz=points[v, :3], heads=torch.from_numpy(r.head_probability[v]), argmax=r.network_moving[v],
@@ -243,7 +231,7 @@ def box_choice(model, val_sequences, pairs, warmup: int, scans: int | None, boxe
         return dict(provenance(val_sequences), warmup=warmup, scans=scans, scans_counted=0,
                     boxes_from="kept: no validation sequence with complete boxes (autolabelled ones box the "
                                "moving tracks only)",
-                    min_box_score=[float(current[k]) for k in range(len(classes))],
+                    min_box_score=[float(v) for v in current],
                     box_tables={name: [] for name in classes}, box_criterion="none")
     return dict(provenance(val_sequences), warmup=warmup, scans=scans, scans_counted=len(pairs),
                 boxes_from=boxes_from, **choose_box_scores(pairs, classes, current))
@@ -288,10 +276,10 @@ def calibrate(model_json, val_sequences, warmup: int = 9, scans: int | None = 40
                for i in top for c in refinement_candidates(refinement)]
     best = max(refined, key=lambda row: row["iou"])  # first of equals: the better decision, the model's own values
     chosen = table[best["decision"]]
+    origin = provenance(val_sequences)
     result = dict(
-        **provenance(val_sequences), warmup=warmup, scans=scans, min_label_confidence=min_confidence,
-        autolabelled=[name for name, d in zip(provenance(val_sequences)["validation"], val_sequences)
-                      if not Sequence(d).boxes_complete],
+        **origin, warmup=warmup, scans=scans, min_label_confidence=min_confidence,
+        autolabelled=[name for name, d in zip(origin["validation"], val_sequences) if not Sequence(d).boxes_complete],
         scans_counted=sum(r.counted for rows in records for r in rows),
         decisions=[dict(describe=describe(row["decision"]), **row["decision"].to_cfg(), iou=row["iou"]) for row in table],
         chosen=chosen["decision"].to_cfg(), network_iou=chosen["iou"], argmax_iou=table[0]["iou"],

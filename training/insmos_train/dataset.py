@@ -73,11 +73,8 @@ class WindowDataset(torch.utils.data.Dataset):
 
     def scan_labels(self, seq: Sequence, i: int, n_points: int) -> np.ndarray:
         """MOS labels of scan i's points (unlabeled where the scan has none)."""
-        mos = seq.mos_labels(i) if seq.has_labels(i) else np.zeros(n_points, np.int64)
-        if self.min_confidence > 0 and seq.has_confidence(i):
-            # uncertain automatic labels count as unlabeled: loss weight 0 (losses.py)
-            mos = np.where(seq.confidence(i, n_points) < self.min_confidence, MOS_UNLABELED, mos)
-        return mos
+        # uncertain automatic labels count as unlabeled: loss weight 0 (losses.py)
+        return seq.counted_mos_labels(i, n_points, self.min_confidence)
 
     def __getitem__(self, index: int) -> dict:
         k, i = self.items[index]

@@ -7,6 +7,7 @@ Writes ``OUT/last.pt`` (every epoch, for --resume), ``OUT/best.pt`` (best valida
 """
 from __future__ import annotations
 
+import copy
 import csv
 import json
 import os
@@ -192,9 +193,9 @@ def inherit_calibration(cfg: dict, init, explicit=()) -> str | None:
         if section == "detector" and src.get("classes") != cfg[section].get("classes"):
             continue
         if leaf:
-            cfg[section][leaf] = json.loads(json.dumps(src[leaf]))
+            cfg[section][leaf] = copy.deepcopy(src[leaf])
         else:
-            cfg[section] = json.loads(json.dumps(src))
+            cfg[section] = copy.deepcopy(src)
         taken = True
     return Path(init).name if taken else None
 

@@ -206,6 +206,15 @@ class Sequence:
             raise ValueError(f"{path}: {len(conf)} confidences for the {n_points} points of scan {self.frames[i]}")
         return conf
 
+    def counted_mos_labels(self, i: int, n_points: int, min_confidence: float = 0.0) -> np.ndarray:
+        """MOS labels of scan i's ``n_points`` points as training and calibration count them:
+        unlabeled where the scan has no labels, and (``min_confidence`` > 0, an autolabelled scan
+        with ``confidence/``) where the label's confidence is below it."""
+        mos = self.mos_labels(i) if self.has_labels(i) else np.zeros(n_points, np.int64)
+        if min_confidence > 0 and self.has_confidence(i):
+            mos = np.where(self.confidence(i, n_points) < min_confidence, MOS_UNLABELED, mos)
+        return mos
+
     @property
     def poses(self) -> np.ndarray:
         if self._poses is None:
