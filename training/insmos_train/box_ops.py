@@ -10,6 +10,8 @@ import math
 import numpy as np
 import torch
 
+from . import sparse_native
+
 
 # ---------------------------------------------------------------- rotated BEV IoU
 def bev_corners(box) -> list[tuple[float, float]]:
@@ -164,16 +166,28 @@ def voxels_in_boxes(cells: torch.Tensor, boxes: np.ndarray, labels: np.ndarray, 
     c, s = torch.cos(b[:, 6]), torch.sin(b[:, 6])
     labels = torch.as_tensor(np.asarray(labels, np.int64), device=cells.device)
     v = cells.double()
-    for start in range(0, len(b), 64):  # (N, 64) blocks keep memory bounded
-        sl = slice(start, start + 64)
-        d = v[:, None, :] - centre[None, sl]
-        u = c[None, sl] * d[..., 0] + s[None, sl] * d[..., 1]
-        w = -s[None, sl] * d[..., 0] + c[None, sl] * d[..., 1]
-        inside = (u.abs() <= half[None, sl, 0]) & (w.abs() <= half[None, sl, 1]) & (d[..., 2].abs() <= half[None, sl, 2])
-        for k in range(n_classes):
-            of_class = labels[sl] == k
-            if bool(of_class.any()):
-                onehot[:, k] = torch.maximum(onehot[:, k], inside[:, of_class].any(dim=1).float())
+    # Testing every voxel against every box is O(N x boxes). Inside a box |d_x|, |d_y| <= |u| + |w|
+    # <= half_l + half_w: only the voxels whose x (a slice of the voxels sorted by x) and y lie in
+    # that reach (widened against rounding, as box_ops.cpp's pre-check) can pass, and they run the
+    # unchanged test, so the one-hot is the same.
+    reach = (half[:, 0] + half[:, 1]) * (1 + 1e-9) + 1e-6
+    x_order = torch.argsort(cells[:, 0], stable=True)
+    xs = cells[x_order, 0].contiguous()
+    x_lo = torch.searchsorted(xs, torch.floor(centre[:, 0] - reach).long() - 1)
+    x_hi = torch.searchsorted(xs, torch.ceil(centre[:, 0] + reach).long() + 1, right=True)
+    of_a_class = (labels >= 0) & (labels < n_classes)
+    x_hi = torch.where(of_a_class, x_hi, x_lo)
+    if sparse_native.usable(cells, onehot):  # the same test, one loop over the slices
+        sparse_native.voxels_in_boxes(v, x_order, x_lo, x_hi, centre, half, c, s, reach, labels, onehot)
+        return onehot
+    for j in map(int, torch.nonzero(x_hi > x_lo).flatten()):
+        rows = x_order[int(x_lo[j]):int(x_hi[j])]
+        rows = rows[(v[rows, 1] - centre[j, 1]).abs() <= reach[j] + 1]
+        d = v[rows] - centre[j]
+        u = c[j] * d[:, 0] + s[j] * d[:, 1]
+        w = -s[j] * d[:, 0] + c[j] * d[:, 1]
+        inside = (u.abs() <= half[j, 0]) & (w.abs() <= half[j, 1]) & (d[:, 2].abs() <= half[j, 2])
+        onehot[rows[inside], int(labels[j])] = 1.0
     return onehot
 
 

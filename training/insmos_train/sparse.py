@@ -289,12 +289,27 @@ def _strided_sites(coords, in_stride, kernel: Kernel, out_stride, out_shape) -> 
     """
     device = coords.device
     taps = kernel.taps().to(device) * torch.tensor(in_stride, device=device)
+    if sparse_native.usable(coords) and len(coords):
+        widths = _bit_widths(coords.shape[1] - 1)
+        limits = [(1 << (b - 1)) - MARGIN for b in widths]
+        sites = sparse_native.strided_sites(coords, taps, out_stride, out_shape, widths, limits)
+        if sites is not None:
+            return sites
     step = torch.tensor(out_stride, device=device)
     # candidate (row, tap) -> O = I - off
     cand = coords[:, None, 1:] - taps[None, :, :]
-    ok = (torch.remainder(cand, step) == 0).all(dim=2)
+    if all(s & (s - 1) == 0 for s in out_stride):
+        # power-of-two strides (every model's): floor mod and floor division are a mask and an
+        # arithmetic shift on two's complement integers, the same values at a fraction of the cost
+        ok = ((cand & (step - 1)) == 0).all(dim=2)
+        if out_shape is not None:
+            shift = torch.tensor([s.bit_length() - 1 for s in out_stride], device=device)
+            cell = cand >> shift
+    else:
+        ok = (torch.remainder(cand, step) == 0).all(dim=2)
+        if out_shape is not None:
+            cell = torch.div(cand, step, rounding_mode="floor")
     if out_shape is not None:
-        cell = torch.div(cand, step, rounding_mode="floor")
         ok &= ((cell >= 0) & (cell < torch.tensor(out_shape, device=device))).all(dim=2)
     rows, tap_ids = torch.nonzero(ok, as_tuple=True)  # row-major: already in visiting order
     sites = torch.cat([coords[rows, :1], cand[rows, tap_ids]], dim=1)

@@ -1,14 +1,17 @@
-// Native kernels that accelerate sparse.py on the CPU (loaded with ctypes by sparse_native.py).
+// Native kernels that accelerate sparse.py and box_ops.py on the CPU (loaded with ctypes by
+// sparse_native.py).
 //
-// They compute exactly what the plain-PyTorch code in sparse.py computes (the reference): kernel
-// maps by hash lookups of packed keys, and the gather -> multiply -> scatter-add convolution with
-// its gradients. tests/test_sparse.py checks them against the torch path.
+// They compute exactly what the plain-PyTorch code there computes (the reference): kernel maps by
+// hash lookups of packed keys, the output sites of strided convolutions, the gather -> multiply ->
+// scatter-add convolution with its gradients, and the voxel-in-box one-hot of the fusion module.
+// tests/test_sparse.py and tests/test_boxes.py check them against the torch path.
 //
 // Determinism: a convolution sums every output row's taps in tap order in one pass over the pairs
 // regrouped by that row (insmos_pairs_by_row; the gradient of the input likewise by input row),
 // and every tap's weight gradient in its pair order on one thread: results do not depend on the
 // thread count.
 #include <algorithm>
+#include <cmath>
 #include <cstdint>
 #include <cstring>
 #include <vector>
@@ -22,22 +25,66 @@ constexpr int64_t kEmpty = -1;  // packed keys are >= 0
 // tap cost more than the work (and much more when the cores are shared).
 constexpr int64_t kParallelMin = 1 << 16;
 
+// Rows of a fixed width are summed with GCC/Clang vector types: element-wise multiplies and adds,
+// the same operations as the scalar loops (compiled with -ffp-contract=off: nothing is fused into
+// FMAs), so the sums are bit for bit those of the plain loops. Left to itself the compiler
+// vectorised the loops over input channels instead and added the products one scalar at a time
+// (~1.3 G multiply-adds a second on an AVX2 core). Unaligned loads and stores: the rows are only
+// float-aligned.
+typedef float v8 __attribute__((vector_size(32), aligned(4)));
+typedef float v4 __attribute__((vector_size(16), aligned(4)));
+
+template <int W>
+struct Lanes {  // the vector type and count that cover a row of W floats (0: scalar loops)
+  static constexpr int kWidth = W <= 0 ? 0 : W % 8 == 0 ? 8 : W % 4 == 0 ? 4 : 0;
+  static constexpr int kCount = kWidth ? W / kWidth : 0;
+};
+template <int L>
+struct VecOf;
+template <>
+struct VecOf<8> {
+  using type = v8;
+};
+template <>
+struct VecOf<4> {
+  using type = v4;
+};
+
 struct Table {
-  std::vector<int64_t> keys;
-  std::vector<int64_t> rows;
+  // a key and its row side by side: a probe touches one cache line, not two
+  struct Slot {
+    int64_t key = kEmpty;
+    int64_t row = -1;
+  };
+  std::vector<Slot> slots;
   uint64_t mask = 0;
   int shift = 0;
+
+  explicit Table(int64_t n) {
+    int bits = 4;
+    while ((int64_t{1} << bits) < 2 * n) ++bits;
+    slots.assign(size_t{1} << bits, Slot{});
+    mask = (uint64_t{1} << bits) - 1;
+    shift = 64 - bits;
+  }
 
   uint64_t slot(int64_t key) const {
     // Fibonacci hashing: the top bits of the product depend on every bit of the key.
     return (static_cast<uint64_t>(key) * 0x9E3779B97F4A7C15ull) >> shift;
   }
 
+  /// The slot holding `key`, or the empty slot where it would go.
+  Slot& probe(int64_t key) {
+    uint64_t s = slot(key);
+    while (slots[s].key != kEmpty && slots[s].key != key) s = (s + 1) & mask;
+    return slots[s];
+  }
+
   int64_t find(int64_t key) const {
     for (uint64_t s = slot(key);; s = (s + 1) & mask) {
-      const int64_t stored = keys[s];
-      if (stored == key) return rows[s];
-      if (stored == kEmpty) return -1;
+      const Slot& stored = slots[s];
+      if (stored.key == key) return stored.row;
+      if (stored.key == kEmpty) return -1;
     }
   }
 };
@@ -47,18 +94,11 @@ struct Table {
 extern "C" {
 
 void* insmos_table_build(const int64_t* keys, int64_t n) {
-  auto* t = new Table;
-  int bits = 4;
-  while ((int64_t{1} << bits) < 2 * n) ++bits;
-  t->keys.assign(size_t{1} << bits, kEmpty);
-  t->rows.assign(size_t{1} << bits, -1);
-  t->mask = (uint64_t{1} << bits) - 1;
-  t->shift = 64 - bits;
+  auto* t = new Table(n);
   for (int64_t i = 0; i < n; ++i) {
-    uint64_t s = t->slot(keys[i]);
-    while (t->keys[s] != kEmpty && t->keys[s] != keys[i]) s = (s + 1) & t->mask;
-    t->keys[s] = keys[i];
-    t->rows[s] = i;
+    Table::Slot& s = t->probe(keys[i]);
+    s.key = keys[i];
+    s.row = i;
   }
   return t;
 }
@@ -91,24 +131,112 @@ int64_t insmos_table_pairs(const void* table, const int64_t* dst_keys, int64_t n
   return count;
 }
 
+// The output sites of a strided convolution (sparse.py, _strided_sites): for every input row in
+// order and every tap in order, the candidate O = I - offset[tap] (batch kept) when each O_d is a
+// multiple of step_d and, with a bounded grid (shape not null), 0 <= O_d / step_d < shape_d; the
+// distinct candidates in order of first appearance are written to out (capacity n * taps rows of
+// 1 + dim). Candidates are told apart by the key sparse.pack gives them (bits per dimension,
+// the batch above): returns the number of sites, or -1 when a candidate lies outside the range
+// pack accepts (|O_d| beyond limit[d]), which the caller's torch path then reports.
+int64_t insmos_strided_sites(const int64_t* coords, int64_t n, int64_t dim, const int64_t* offsets, int64_t taps,
+                             const int64_t* step, const int64_t* shape, const int64_t* bits, const int64_t* limit,
+                             int64_t* out) {
+  const int64_t row = 1 + dim;
+  int64_t count = 0;
+  auto floor_mod = [](int64_t a, int64_t b) { return ((a % b) + b) % b; };
+  auto floor_div = [](int64_t a, int64_t b) { return (a - (((a % b) + b) % b)) / b; };
+  // candidates first (at most a few per row): the hash below is sized by their number
+  std::vector<int64_t> cand;
+  for (int64_t r = 0; r < n; ++r) {
+    const int64_t* c = coords + r * row;
+    for (int64_t k = 0; k < taps; ++k) {
+      bool ok = true;
+      for (int64_t d = 0; d < dim && ok; ++d) {
+        const int64_t o = c[1 + d] - offsets[k * dim + d];
+        if (floor_mod(o, step[d]) != 0) ok = false;
+        else if (shape) {
+          const int64_t cell = floor_div(o, step[d]);
+          ok = cell >= 0 && cell < shape[d];
+        }
+      }
+      if (!ok) continue;
+      cand.push_back(c[0]);
+      for (int64_t d = 0; d < dim; ++d) {
+        const int64_t o = c[1 + d] - offsets[k * dim + d];
+        if (o < -limit[d] || o >= limit[d]) return -1;
+        cand.push_back(o);
+      }
+    }
+  }
+  const int64_t m = static_cast<int64_t>(cand.size()) / row;
+  Table seen(m);
+  for (int64_t i = 0; i < m; ++i) {
+    const int64_t* o = cand.data() + i * row;
+    int64_t key = o[0];
+    for (int64_t d = 0; d < dim; ++d) key = (key << bits[d]) | (o[1 + d] + (int64_t{1} << (bits[d] - 1)));
+    Table::Slot& slot = seen.probe(key);
+    if (slot.key == key) continue;
+    slot.key = key;
+    std::memcpy(out + count * row, o, sizeof(int64_t) * static_cast<size_t>(row));
+    ++count;
+  }
+  return count;
+}
+
+// box_ops.voxels_in_boxes's test on its candidates: for every box j and every voxel r =
+// x_order[x_lo[j] .. x_hi[j]) whose |y - centre_y| <= reach + 1, with d = v - centre,
+// u = c d_x + s d_y and w = (-s) d_x + c d_y (every product and sum rounded, as torch computes
+// them), onehot[r][label] = 1 when |u| <= half_x, |w| <= half_y and |d_z| <= half_z.
+void insmos_voxels_in_boxes(const double* v, const int64_t* x_order, const int64_t* x_lo, const int64_t* x_hi,
+                            const double* centre, const double* half, const double* c, const double* s,
+                            const double* reach, const int64_t* labels, int64_t n_boxes, int64_t n_classes,
+                            float* onehot) {
+  for (int64_t j = 0; j < n_boxes; ++j) {
+    const double* m = centre + 3 * j;
+    const double* h = half + 3 * j;
+    for (int64_t i = x_lo[j]; i < x_hi[j]; ++i) {
+      const int64_t r = x_order[i];
+      const double* p = v + 3 * r;
+      if (!(std::abs(p[1] - m[1]) <= reach[j] + 1)) continue;
+      const double dx = p[0] - m[0], dy = p[1] - m[1], dz = p[2] - m[2];
+      const double u = c[j] * dx + s[j] * dy;
+      const double w = -s[j] * dx + c[j] * dy;
+      if (std::abs(u) <= h[0] && std::abs(w) <= h[1] && std::abs(dz) <= h[2]) onehot[r * n_classes + labels[j]] = 1.0f;
+    }
+  }
+}
+
 }  // extern "C"
 
 namespace {
 
 // acc += x[in]^T g[out] over the pairs [begin, end) (acc is cin x cout).
 template <int COUT>
-void outer_pairs(const float* x_all, int64_t cin, const float* g_all, int64_t cout_rt, const int64_t* in_rows,
-                 const int64_t* out_rows, int64_t begin, int64_t end, float* acc) {
-  const int64_t cout = COUT > 0 ? COUT : cout_rt;
-  for (int64_t p = begin; p < end; ++p) {
-    const float* x = x_all + in_rows[p] * cin;
-    const float* g = g_all + out_rows[p] * cout;
-    for (int64_t ci = 0; ci < cin; ++ci) {
-      const float xv = x[ci];
-      float* a = acc + ci * cout;
-      if constexpr (COUT > 0) {
-        for (int co = 0; co < COUT; ++co) a[co] += xv * g[co];
-      } else {
+void outer_pairs(const float* __restrict x_all, int64_t cin, const float* __restrict g_all, int64_t cout_rt,
+                 const int64_t* __restrict in_rows, const int64_t* __restrict out_rows, int64_t begin, int64_t end,
+                 float* __restrict acc) {
+  constexpr int kW = Lanes<COUT>::kWidth, kN = Lanes<COUT>::kCount;
+  if constexpr (kW > 0) {
+    using V = typename VecOf<kW>::type;
+    for (int64_t p = begin; p < end; ++p) {
+      const float* x = x_all + in_rows[p] * cin;
+      const V* g = reinterpret_cast<const V*>(g_all + out_rows[p] * COUT);
+      V gv[kN];
+      for (int v = 0; v < kN; ++v) gv[v] = g[v];
+      for (int64_t ci = 0; ci < cin; ++ci) {
+        const float xv = x[ci];
+        V* a = reinterpret_cast<V*>(acc + ci * COUT);
+        for (int v = 0; v < kN; ++v) a[v] += xv * gv[v];
+      }
+    }
+  } else {
+    const int64_t cout = COUT > 0 ? COUT : cout_rt;
+    for (int64_t p = begin; p < end; ++p) {
+      const float* x = x_all + in_rows[p] * cin;
+      const float* g = g_all + out_rows[p] * cout;
+      for (int64_t ci = 0; ci < cin; ++ci) {
+        const float xv = x[ci];
+        float* a = acc + ci * cout;
         for (int64_t co = 0; co < cout; ++co) a[co] += xv * g[co];
       }
     }
@@ -137,25 +265,43 @@ PairKernel outer_kernel(int64_t width) {
 // row's taps in one pass (the row stays in registers and is written once, no barrier per tap),
 // adding them in the same order as a tap-by-tap loop, so the sums are the same.
 template <int COUT>
-void rows_product(const float* x_all, int64_t cin, const float* w_all, int64_t cout_rt, const int64_t* begin,
-                  const int32_t* other, const int32_t* tap, int64_t n_rows, float* y_all) {
-  const int64_t cout = COUT > 0 ? COUT : cout_rt;
+void rows_product(const float* __restrict x_all, int64_t cin, const float* __restrict w_all, int64_t cout_rt,
+                  const int64_t* __restrict begin, const int32_t* __restrict other, const int32_t* __restrict tap,
+                  int64_t n_rows, float* __restrict y_all) {
+  constexpr int kW = Lanes<COUT>::kWidth, kN = Lanes<COUT>::kCount;
+  if constexpr (kW > 0) {
+    using V = typename VecOf<kW>::type;
 #pragma omp parallel for schedule(static, 256) if (n_rows >= kParallelMin)
-  for (int64_t r = 0; r < n_rows; ++r) {
-    // a fixed width sums in registers, any other straight into the output row
-    float local[COUT > 0 ? COUT : 1];
-    float* acc = COUT > 0 ? local : y_all + r * cout;
-    for (int64_t co = 0; co < cout; ++co) acc[co] = 0.f;
-    for (int64_t p = begin[r]; p < begin[r + 1]; ++p) {
-      const float* x = x_all + static_cast<int64_t>(other[p]) * cin;
-      const float* w = w_all + static_cast<int64_t>(tap[p]) * cin * cout;
-      for (int64_t ci = 0; ci < cin; ++ci) {
-        const float xv = x[ci];
-        const float* wr = w + ci * cout;
-        for (int64_t co = 0; co < cout; ++co) acc[co] += xv * wr[co];
+    for (int64_t r = 0; r < n_rows; ++r) {
+      V acc[kN];  // the row's sums stay in registers
+      for (int v = 0; v < kN; ++v) acc[v] = V{} ;
+      for (int64_t p = begin[r]; p < begin[r + 1]; ++p) {
+        const float* x = x_all + static_cast<int64_t>(other[p]) * cin;
+        const V* w = reinterpret_cast<const V*>(w_all + static_cast<int64_t>(tap[p]) * cin * COUT);
+        for (int64_t ci = 0; ci < cin; ++ci) {
+          const float xv = x[ci];
+          for (int v = 0; v < kN; ++v) acc[v] += xv * w[ci * kN + v];
+        }
+      }
+      V* y = reinterpret_cast<V*>(y_all + r * COUT);
+      for (int v = 0; v < kN; ++v) y[v] = acc[v];
+    }
+  } else {
+    const int64_t cout = COUT > 0 ? COUT : cout_rt;
+#pragma omp parallel for schedule(static, 256) if (n_rows >= kParallelMin)
+    for (int64_t r = 0; r < n_rows; ++r) {
+      float* acc = y_all + r * cout;
+      for (int64_t co = 0; co < cout; ++co) acc[co] = 0.f;
+      for (int64_t p = begin[r]; p < begin[r + 1]; ++p) {
+        const float* x = x_all + static_cast<int64_t>(other[p]) * cin;
+        const float* w = w_all + static_cast<int64_t>(tap[p]) * cin * cout;
+        for (int64_t ci = 0; ci < cin; ++ci) {
+          const float xv = x[ci];
+          const float* wr = w + ci * cout;
+          for (int64_t co = 0; co < cout; ++co) acc[co] += xv * wr[co];
+        }
       }
     }
-    if constexpr (COUT > 0) std::memcpy(y_all + r * cout, local, sizeof(local));
   }
 }
 

@@ -1,8 +1,9 @@
 """Loads the native CPU kernels of sparse_native.cpp (compiled once with g++ -fopenmp, cached).
 
-They are an accelerator only: sparse.py's plain-PyTorch code is the reference, used on CUDA,
-when no compiler is present, or with ``INSMOS_NATIVE=0``; tests/test_sparse.py checks that both
-give the same kernel maps and convolutions.
+They are an accelerator only: the plain-PyTorch code of sparse.py and box_ops.py is the
+reference, used on CUDA, when no compiler is present, or with ``INSMOS_NATIVE=0``;
+tests/test_sparse.py and tests/test_boxes.py check that both give the same kernel maps, strided
+sites, convolutions and voxel-in-box one-hots.
 """
 from __future__ import annotations
 
@@ -36,14 +37,19 @@ def _cpu_flags() -> bytes:
     return b""
 
 
+# -ffp-contract=off: every product is rounded before it is added, in every loop, whatever the
+# compiler would otherwise fuse into FMAs (GCC's default for C++ fuses some loops and not others).
+FLAGS = ["-O3", "-march=native", "-std=c++17", "-ffp-contract=off", "-fopenmp", "-shared", "-fPIC"]
+
+
 def _compile() -> Path:
     source = SOURCE.read_bytes()
-    tag = hashlib.sha256(source + sys.platform.encode() + _cpu_flags()).hexdigest()[:12]
+    tag = hashlib.sha256(source + " ".join(FLAGS).encode() + sys.platform.encode() + _cpu_flags()).hexdigest()[:12]
     target = _cache_dir() / f"insmos_sparse_{tag}.so"
     if not target.exists():
         target.parent.mkdir(parents=True, exist_ok=True)
         tmp = target.with_suffix(f".{os.getpid()}.tmp")
-        cmd = ["g++", "-O3", "-march=native", "-std=c++17", "-fopenmp", "-shared", "-fPIC", str(SOURCE), "-o", str(tmp)]
+        cmd = ["g++", *FLAGS, str(SOURCE), "-o", str(tmp)]
         subprocess.run(cmd, check=True, capture_output=True, text=True)
         tmp.replace(target)
     return target
@@ -72,6 +78,9 @@ def library():
     lib.insmos_pairs_by_row.argtypes = [ptr, ptr, ptr, i64, i64, ptr, ptr, ptr]
     lib.insmos_conv_rows.argtypes = [ptr, i64, ptr, i64, ptr, ptr, ptr, i64, ptr]
     lib.insmos_conv_weight_grad.argtypes = [ptr, i64, ptr, i64, ptr, ptr, ptr, i64, ptr]
+    lib.insmos_strided_sites.restype = i64
+    lib.insmos_strided_sites.argtypes = [ptr, i64, i64, ptr, i64, ptr, ptr, ptr, ptr, ptr]
+    lib.insmos_voxels_in_boxes.argtypes = [ptr, ptr, ptr, ptr, ptr, ptr, ptr, ptr, ptr, ptr, i64, i64, ptr]
     _lib = lib
     return _lib
 
@@ -146,3 +155,29 @@ def conv_backward(feats, weight, kmap, grad_out, need_in: bool, need_weight: boo
                                           _p(kmap.in_rows), _p(kmap.out_rows), _p(kmap.offsets),
                                           len(kmap.offsets) - 1, _p(grad_w))
     return grad_in, grad_w
+
+
+def strided_sites(coords: torch.Tensor, offsets: torch.Tensor, step, shape, bits, limit):
+    """The distinct candidates O = I - offset (sparse._strided_sites) in order of first appearance, or
+    None when one lies outside the packable range (the torch path raises pack's error)."""
+    coords = coords.contiguous()
+    n, dim = len(coords), coords.shape[1] - 1
+    offsets = offsets.to(torch.long).contiguous()
+    out = torch.empty(n * len(offsets), 1 + dim, dtype=torch.long)
+    vec = lambda v: torch.tensor(list(v), dtype=torch.long)  # noqa: E731
+    step_t, bits_t, limit_t = vec(step), vec(bits), vec(limit)
+    shape_t = vec(shape) if shape is not None else None
+    count = library().insmos_strided_sites(_p(coords), n, dim, _p(offsets), len(offsets), _p(step_t), _p(shape_t),
+                                           _p(bits_t), _p(limit_t), _p(out))
+    return None if count < 0 else out[:count].clone()
+
+
+def voxels_in_boxes(v, x_order, x_lo, x_hi, centre, half, c, s, reach, labels, onehot):
+    """box_ops.voxels_in_boxes's test on its x-sorted candidates, written into ``onehot`` (float32)."""
+    f64 = [t.to(torch.float64).contiguous() for t in (v, centre, half, c, s, reach)]
+    i64 = [t.to(torch.long).contiguous() for t in (x_order, x_lo, x_hi, labels)]
+    if not onehot.is_contiguous() or onehot.dtype != torch.float32:
+        raise ValueError("voxels_in_boxes writes into a contiguous float32 one-hot")
+    library().insmos_voxels_in_boxes(_p(f64[0]), _p(i64[0]), _p(i64[1]), _p(i64[2]), _p(f64[1]), _p(f64[2]),
+                                     _p(f64[3]), _p(f64[4]), _p(f64[5]), _p(i64[3]), len(i64[1]), onehot.shape[1],
+                                     _p(onehot))

@@ -72,3 +72,55 @@ def test_nms_keeps_the_best_of_overlapping_boxes():
     scores = np.array([0.5, 0.9, 0.3, 0.3])
     assert box_ops.nms_bev(boxes, scores, 0.01, 500).tolist() == [1, 2]
     assert box_ops.nms_bev(boxes, scores, 0.01, 1).tolist() == [1]
+
+
+def _voxels_in_boxes_brute_force(cells, boxes, labels, n_classes, origin, voxel_size, stride):
+    """Every voxel against every box, the test of voxels_in_boxes without its pre-check."""
+    import torch
+    onehot = torch.zeros(len(cells), n_classes)
+    scale = voxel_size * stride
+    b = torch.as_tensor(boxes, dtype=torch.float64)
+    centre = (b[:, :3] - torch.tensor(origin, dtype=torch.float64)) / scale
+    half = b[:, 3:6] / scale / 2
+    c, s = torch.cos(b[:, 6]), torch.sin(b[:, 6])
+    d = cells.double()[:, None, :] - centre[None]
+    u = c[None] * d[..., 0] + s[None] * d[..., 1]
+    w = -s[None] * d[..., 0] + c[None] * d[..., 1]
+    inside = (u.abs() <= half[None, :, 0]) & (w.abs() <= half[None, :, 1]) & (d[..., 2].abs() <= half[None, :, 2])
+    for k in range(n_classes):
+        of_class = torch.as_tensor(labels) == k
+        if bool(of_class.any()):
+            onehot[:, k] = inside[:, of_class].any(dim=1).float()
+    return onehot
+
+
+@pytest.mark.parametrize("native", [False, True])
+@pytest.mark.parametrize("stride", [1, 2, 8])
+def test_voxels_in_boxes_equals_testing_every_voxel_against_every_box(monkeypatch, native, stride):
+    import torch
+
+    from insmos_train import sparse_native
+    if native and sparse_native.library() is None:
+        pytest.skip("no native kernels")
+    if not native:
+        monkeypatch.setattr(sparse_native, "usable", lambda *t: False)
+    rng = np.random.default_rng(stride)
+    # voxels of a 24 x 20 x 2 m block at 0.1 m (in units of the level's stride), boxes of every
+    # heading and size, some sharing voxels, one far outside, one of no class, one with an edge
+    # on a voxel row (axis aligned, half-length an integer number of voxels)
+    extent = np.array([240, 200, 20]) // stride
+    cells = torch.as_tensor(rng.integers(0, extent, size=(6000, 3)), dtype=torch.long)
+    n = 40
+    boxes = np.column_stack([rng.uniform(-2, 26, n), rng.uniform(-2, 22, n), rng.uniform(0, 2, n),
+                             rng.uniform(0.3, 6, n), rng.uniform(0.3, 3, n), rng.uniform(0.5, 2, n),
+                             rng.uniform(-math.pi, math.pi, n)])
+    boxes[0] = [500, 500, 1, 4, 2, 1.5, 0.1]
+    boxes[1, 6] = 0.0
+    boxes[1, :2] = [10 * stride * 0.1, 8 * stride * 0.1]
+    boxes[1, 3:5] = [4 * stride * 0.1, 2 * stride * 0.1]
+    labels = rng.integers(0, 3, n)
+    labels[2] = 5
+    args = (3, (0.0, 0.0, 0.0), 0.1, stride)
+    got = box_ops.voxels_in_boxes(cells, boxes, labels, *args)
+    want = _voxels_in_boxes_brute_force(cells, boxes, labels, *args)
+    assert want.sum() > 100 and torch.equal(got, want)

@@ -297,3 +297,47 @@ def test_native_kernels_match_the_torch_reference(monkeypatch, kernel, mode, str
     assert torch.equal(ref[0].offsets, nat[0].offsets)
     for a, b in zip(ref[1:], nat[1:]):
         assert torch.allclose(a, b, rtol=1e-4, atol=1e-4)
+
+
+@pytest.mark.parametrize("native", [False, True])
+@pytest.mark.parametrize("kernel,stride,pad", [((2, 2, 2, 1), (2, 2, 2, 1), None), (3, 2, 1), ((1, 1, 3), (1, 1, 2), 0)])
+def test_strided_sites_equal_floor_mod_and_division(monkeypatch, native, kernel, stride, pad):
+    # the torch path's masks and shifts for power-of-two strides and the native candidates + hash,
+    # against floor mod / division and voxelize, on negative and positive sites, bounded and
+    # unbounded, at an input stride above 1
+    from insmos_train import sparse_native
+    if native and sparse_native.library() is None:
+        pytest.skip("no native kernels")
+    if not native:
+        monkeypatch.setattr(sparse_native, "usable", lambda *t: False)
+    ndim = 4 if isinstance(kernel, tuple) and len(kernel) == 4 else 3
+    k = sp.Kernel.make(kernel, ndim, pad)
+    in_stride = (2,) * ndim if ndim == 3 else (2, 2, 2, 1)
+    factor = sp._per_dim(stride, ndim)
+    out_stride = tuple(a * b for a, b in zip(in_stride, factor))
+    g = torch.Generator().manual_seed(3)
+    coords = torch.randint(-40, 40, (500, 1 + ndim), generator=g) * torch.tensor((0,) + in_stride)
+    coords[:, 0] = torch.randint(0, 2, (500,), generator=g)
+    coords = torch.unique(coords, dim=0)
+    taps = k.taps() * torch.tensor(in_stride)
+    cand = coords[:, None, 1:] - taps[None]
+    step = torch.tensor(out_stride)
+    for shape in (None, (30,) * ndim):
+        ok = (torch.remainder(cand, step) == 0).all(dim=2)
+        if shape is not None:
+            cell = torch.div(cand, step, rounding_mode="floor")
+            ok &= ((cell >= 0) & (cell < torch.tensor(shape))).all(dim=2)
+        rows, tap_ids = torch.nonzero(ok, as_tuple=True)
+        want = sp.voxelize(torch.cat([coords[rows, :1], cand[rows, tap_ids]], dim=1))[0]
+        got = sp._strided_sites(coords, in_stride, k, out_stride, shape)
+        assert len(want) > 10 and torch.equal(got, want)
+
+
+def test_strided_sites_outside_the_packable_range_raise_packs_error():
+    # a site the output key cannot hold (an input site at the edge of the range, a 5-wide kernel
+    # reaching 2 cells past it): the native path hands it to the torch path, which names it
+    limit = (1 << 15) - sp.MARGIN
+    x = tensor([[0, -limit, 0, 0]], stride=1)
+    conv = ones_conv(1, 1, 5, 3, mode="strided", stride=2)
+    with pytest.raises(ValueError, match="cannot pack it"):
+        conv(x)
