@@ -117,10 +117,21 @@ void insmos_table_find(const void* table, const int64_t* queries, int64_t n, int
 int64_t insmos_table_pairs(const void* table, const int64_t* dst_keys, int64_t n, int64_t delta,
                            int64_t* in_rows, int64_t* out_rows) {
   const auto* t = static_cast<const Table*>(table);
-  std::vector<int64_t> found(static_cast<size_t>(n));
-#pragma omp parallel for schedule(static) if (n >= kParallelMin)
-  for (int64_t j = 0; j < n; ++j) found[j] = t->find(dst_keys[j] + delta);
   int64_t count = 0;
+  if (n < kParallelMin || omp_get_max_threads() == 1) {  // one pass, no buffer to fill and page in
+    for (int64_t j = 0; j < n; ++j) {
+      const int64_t r = t->find(dst_keys[j] + delta);
+      if (r >= 0) {
+        in_rows[count] = r;
+        out_rows[count] = j;
+        ++count;
+      }
+    }
+    return count;
+  }
+  std::vector<int64_t> found(static_cast<size_t>(n));
+#pragma omp parallel for schedule(static)
+  for (int64_t j = 0; j < n; ++j) found[j] = t->find(dst_keys[j] + delta);
   for (int64_t j = 0; j < n; ++j) {
     if (found[j] >= 0) {
       in_rows[count] = found[j];
