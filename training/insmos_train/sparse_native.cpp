@@ -119,7 +119,9 @@ int64_t insmos_table_pairs(const void* table, const int64_t* dst_keys, int64_t n
   const auto* t = static_cast<const Table*>(table);
   int64_t count = 0;
   if (n < kParallelMin || omp_get_max_threads() == 1) {  // one pass, no buffer to fill and page in
+    constexpr int64_t kAhead = 16;  // the probes are random: ask for the slot kAhead queries early
     for (int64_t j = 0; j < n; ++j) {
+      if (j + kAhead < n) __builtin_prefetch(&t->slots[t->slot(dst_keys[j + kAhead] + delta)]);
       const int64_t r = t->find(dst_keys[j] + delta);
       if (r >= 0) {
         in_rows[count] = r;
