@@ -1,25 +1,59 @@
 #!/bin/bash
-# Training throughput of `lite` and `paper`, one after the other in one run, on the same data and
-# threads (docs/TRAINING.md): prints each run's log row (train_scans_per_s) and the load average.
+# Training throughput (docs/TRAINING.md, "Throughput"): `fit` for a few steps per config on the
+# same data and threads, printing each run's log row (train_scans_per_s: windows a second, wall
+# clock, data loading included) and the load average.
 #
-#   scripts/train_throughput.sh SEQDIR [STEPS] [THREADS]      (defaults: 6 steps, 2 threads)
+#   scripts/train_throughput.sh SEQDIR [STEPS] [THREADS] [--configs lite,paper] [--against REV] [--rounds N]
+#
+# Defaults: 6 steps, 2 threads, configs lite and paper, 1 round. --against REV also runs the
+# training code of git revision REV (a temporary worktree), this tree and REV alternating config
+# by config and round by round so that a drifting load hits both alike, e.g. `--against 063bdff`
+# for the release the issue measured.
 set -eo pipefail
 export PATH=/usr/sbin:/usr/bin:/sbin:/bin
 unset PYENV_VERSION PYTHONPATH
 repo=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$repo"
-seq=${1:?usage: scripts/train_throughput.sh SEQDIR [STEPS] [THREADS]}
-steps=${2:-6} threads=${3:-2}
+usage="usage: scripts/train_throughput.sh SEQDIR [STEPS] [THREADS] [--configs C1,C2] [--against REV] [--rounds N]"
+positional=() configs=lite,paper against="" rounds=1
+while [ $# -gt 0 ]; do
+  case "$1" in
+    --configs) configs=${2:?$usage}; shift 2 ;;
+    --against) against=${2:?$usage}; shift 2 ;;
+    --rounds) rounds=${2:?$usage}; shift 2 ;;
+    -*) echo "$usage" >&2; exit 2 ;;
+    *) positional+=("$1"); shift ;;
+  esac
+done
+seqdir=${positional[0]:?$usage}
+steps=${positional[1]:-6} threads=${positional[2]:-2}
+[ -d "$seqdir" ] || { echo "train_throughput.sh: no sequence folder $seqdir" >&2; exit 2; }
+seqdir=$(cd "$seqdir" && pwd)
 if [ -z "$INSMOS_VENV" ]; then
   INSMOS_VENV=$(scripts/setup.sh --no-apt | tail -n 1)
   INSMOS_VENV=${INSMOS_VENV#INSMOS_VENV=}
 fi
 work=$(mktemp -d)
-trap 'rm -rf "$work"' EXIT
-for config in lite paper; do
-  echo "== $config, load $(cut -d' ' -f1-3 /proc/loadavg)"
-  OMP_WAIT_POLICY=PASSIVE "$INSMOS_VENV/bin/python" training/train.py fit --config "$config" --train "$seq" \
-    --out "$work/$config" --max-steps "$steps" --threads "$threads" --quiet \
-    --set train.epochs=1 "train.epoch_windows=$((2 * steps))" | grep -E "epoch=|parameters"
+trees=("$repo")
+if [ -n "$against" ]; then
+  git -C "$repo" worktree add --quiet --detach "$work/against" "$against"
+  trees=("$work/against" "$repo")
+fi
+cleanup() {
+  [ -n "$against" ] && git -C "$repo" worktree remove --force "$work/against" 2> /dev/null
+  rm -rf "$work"
+}
+trap cleanup EXIT
+echo "command: scripts/train_throughput.sh $seqdir $steps $threads --configs $configs${against:+ --against $against} --rounds $rounds"
+for round in $(seq 1 "$rounds"); do
+  for config in ${configs//,/ }; do
+    for tree in "${trees[@]}"; do
+      name=this; [ "$tree" = "$repo" ] || name=$against
+      echo "== $config, $name, round $round, load $(cut -d' ' -f1-3 /proc/loadavg)"
+      (cd "$tree" && OMP_WAIT_POLICY=PASSIVE "$INSMOS_VENV/bin/python" training/train.py fit --config "$config" \
+        --train "$seqdir" --out "$work/run-$config-$name-$round" --max-steps "$steps" --threads "$threads" --quiet \
+        --set train.epochs=1 "train.epoch_windows=$((2 * steps))" | grep -E "epoch=|parameters")
+    done
+  done
 done
 echo "== done, load $(cut -d' ' -f1-3 /proc/loadavg)"

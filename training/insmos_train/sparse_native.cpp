@@ -118,10 +118,13 @@ int64_t insmos_table_pairs(const void* table, const int64_t* dst_keys, int64_t n
                            int64_t* in_rows, int64_t* out_rows) {
   const auto* t = static_cast<const Table*>(table);
   int64_t count = 0;
+  constexpr int64_t kAhead = 16;  // the probes are random: ask for the slot kAhead queries early
+  auto prefetch = [&](int64_t j) {
+    if (j + kAhead < n) __builtin_prefetch(&t->slots[t->slot(dst_keys[j + kAhead] + delta)]);
+  };
   if (n < kParallelMin || omp_get_max_threads() == 1) {  // one pass, no buffer to fill and page in
-    constexpr int64_t kAhead = 16;  // the probes are random: ask for the slot kAhead queries early
     for (int64_t j = 0; j < n; ++j) {
-      if (j + kAhead < n) __builtin_prefetch(&t->slots[t->slot(dst_keys[j + kAhead] + delta)]);
+      prefetch(j);
       const int64_t r = t->find(dst_keys[j] + delta);
       if (r >= 0) {
         in_rows[count] = r;
@@ -133,7 +136,10 @@ int64_t insmos_table_pairs(const void* table, const int64_t* dst_keys, int64_t n
   }
   std::vector<int64_t> found(static_cast<size_t>(n));
 #pragma omp parallel for schedule(static)
-  for (int64_t j = 0; j < n; ++j) found[j] = t->find(dst_keys[j] + delta);
+  for (int64_t j = 0; j < n; ++j) {
+    prefetch(j);
+    found[j] = t->find(dst_keys[j] + delta);
+  }
   for (int64_t j = 0; j < n; ++j) {
     if (found[j] >= 0) {
       in_rows[count] = found[j];
