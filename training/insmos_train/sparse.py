@@ -145,18 +145,11 @@ class CoordinateSet:
     t_min: int | None = None
     _index: SiteIndex | None = field(default=None, repr=False)
 
-    _table: object = field(default=None, repr=False)
-
     @property
     def index(self) -> SiteIndex:
         if self._index is None:
             self._index = SiteIndex(self.coords)
         return self._index
-
-    def native_table(self):
-        if self._table is None:
-            self._table = sparse_native.HashTable(self.index.keys)
-        return self._table
 
     def __len__(self) -> int:
         return len(self.coords)
@@ -325,7 +318,7 @@ def _build_map(src: CoordinateSet, dst: CoordinateSet, kernel: Kernel, dilation,
     # A centred odd kernel on one set is symmetric: tap K-1-k is tap k with the pairs swapped.
     symmetric = src is dst and all(k % 2 == 1 and p == (k - 1) // 2 for k, p in zip(kernel.size, kernel.pad))
     native = sparse_native.usable(dst_keys)
-    table = src.native_table() if native else None
+    found = torch.empty(len(dst), dtype=torch.long) if native else None
     pairs: list = [None] * volume
     for k in range(volume):
         if symmetric and k > volume // 2:
@@ -334,7 +327,7 @@ def _build_map(src: CoordinateSet, dst: CoordinateSet, kernel: Kernel, dilation,
         elif symmetric and k == volume // 2:
             pairs[k] = (out_rows_all, out_rows_all)
         elif native:
-            pairs[k] = table.pairs(dst_keys, sign * key_delta(taps[k]))
+            pairs[k] = sparse_native.merge_pairs(src.index, dst.index, sign * key_delta(taps[k]), found)
         else:
             rows = src.index.find_keys(dst_keys + sign * key_delta(taps[k]))
             hit = rows >= 0

@@ -2,7 +2,7 @@
 // sparse_native.py).
 //
 // They compute exactly what the plain-PyTorch code there computes (the reference): kernel maps by
-// hash lookups of packed keys, the output sites of strided convolutions, the gather -> multiply ->
+// merges of sorted packed keys, the output sites of strided convolutions, the gather -> multiply ->
 // scatter-add convolution with its gradients, and the voxel-in-box one-hot of the fusion module.
 // tests/test_sparse.py and tests/test_boxes.py check them against the torch path.
 //
@@ -50,103 +50,60 @@ struct VecOf<4> {
   using type = v4;
 };
 
-struct Table {
-  // a key and its row side by side: a probe touches one cache line, not two
-  struct Slot {
-    int64_t key = kEmpty;
-    int64_t row = -1;
-  };
-  std::vector<Slot> slots;
-  uint64_t mask = 0;
-  int shift = 0;
-
-  explicit Table(int64_t n) {
+/// A set of packed keys (open addressing, linear probing).
+class KeySet {
+ public:
+  explicit KeySet(int64_t n) {
     int bits = 4;
     while ((int64_t{1} << bits) < 2 * n) ++bits;
-    slots.assign(size_t{1} << bits, Slot{});
-    mask = (uint64_t{1} << bits) - 1;
-    shift = 64 - bits;
+    keys_.assign(size_t{1} << bits, kEmpty);
+    mask_ = (uint64_t{1} << bits) - 1;
+    shift_ = 64 - bits;
   }
 
-  uint64_t slot(int64_t key) const {
+  /// Adds `key`; false when it was there already.
+  bool insert(int64_t key) {
     // Fibonacci hashing: the top bits of the product depend on every bit of the key.
-    return (static_cast<uint64_t>(key) * 0x9E3779B97F4A7C15ull) >> shift;
+    uint64_t s = (static_cast<uint64_t>(key) * 0x9E3779B97F4A7C15ull) >> shift_;
+    while (keys_[s] != kEmpty && keys_[s] != key) s = (s + 1) & mask_;
+    if (keys_[s] == key) return false;
+    keys_[s] = key;
+    return true;
   }
 
-  /// The slot holding `key`, or the empty slot where it would go.
-  Slot& probe(int64_t key) {
-    uint64_t s = slot(key);
-    while (slots[s].key != kEmpty && slots[s].key != key) s = (s + 1) & mask;
-    return slots[s];
-  }
-
-  int64_t find(int64_t key) const {
-    for (uint64_t s = slot(key);; s = (s + 1) & mask) {
-      const Slot& stored = slots[s];
-      if (stored.key == key) return stored.row;
-      if (stored.key == kEmpty) return -1;
-    }
-  }
+ private:
+  std::vector<int64_t> keys_;
+  uint64_t mask_ = 0;
+  int shift_ = 0;
 };
 
 }  // namespace
 
 extern "C" {
 
-void* insmos_table_build(const int64_t* keys, int64_t n) {
-  auto* t = new Table(n);
-  for (int64_t i = 0; i < n; ++i) {
-    Table::Slot& s = t->probe(keys[i]);
-    s.key = keys[i];
-    s.row = i;
+// One tap of a kernel map by a merge of sorted keys: the pairs (source row of dst key j + delta,
+// j) in order of the destination row j. src_sorted / src_order:
+// the source's keys ascending and their rows; dst_sorted / dst_order the same for the
+// destination (adding delta keeps them ascending). Both are read front to back: no random probe
+// (a hash probe missed the cache, ~13 ns a query). found: scratch of n_dst. Returns the number of
+// pairs written to in_rows / out_rows (each of capacity n_dst).
+int64_t insmos_merge_pairs(const int64_t* src_sorted, const int64_t* src_order, int64_t n_src,
+                           const int64_t* dst_sorted, const int64_t* dst_order, int64_t n_dst, int64_t delta,
+                           int64_t* found, int64_t* in_rows, int64_t* out_rows) {
+  std::fill(found, found + n_dst, int64_t{-1});
+  int64_t i = 0;
+  for (int64_t q = 0; q < n_dst && i < n_src; ++q) {
+    const int64_t key = dst_sorted[q] + delta;
+    while (i < n_src && src_sorted[i] < key) ++i;
+    if (i < n_src && src_sorted[i] == key) found[dst_order[q]] = src_order[i];
   }
-  return t;
-}
-
-void insmos_table_free(void* table) { delete static_cast<Table*>(table); }
-
-// rows[j] = row of (queries[j] + delta) in the table, or -1.
-void insmos_table_find(const void* table, const int64_t* queries, int64_t n, int64_t delta, int64_t* rows) {
-  const auto* t = static_cast<const Table*>(table);
-#pragma omp parallel for schedule(static) if (n >= kParallelMin)
-  for (int64_t j = 0; j < n; ++j) rows[j] = t->find(queries[j] + delta);
-}
-
-// One tap of a kernel map: the pairs (row of dst_keys[j] + delta in the table, j), in order of j.
-// Returns the number of pairs written to in_rows / out_rows (each of capacity n).
-int64_t insmos_table_pairs(const void* table, const int64_t* dst_keys, int64_t n, int64_t delta,
-                           int64_t* in_rows, int64_t* out_rows) {
-  const auto* t = static_cast<const Table*>(table);
   int64_t count = 0;
-  constexpr int64_t kAhead = 16;  // the probes are random: ask for the slot kAhead queries early
-  auto prefetch = [&](int64_t j) {
-    if (j + kAhead < n) __builtin_prefetch(&t->slots[t->slot(dst_keys[j + kAhead] + delta)]);
-  };
-  if (n < kParallelMin || omp_get_max_threads() == 1) {  // one pass, no buffer to fill and page in
-    for (int64_t j = 0; j < n; ++j) {
-      prefetch(j);
-      const int64_t r = t->find(dst_keys[j] + delta);
-      if (r >= 0) {
-        in_rows[count] = r;
-        out_rows[count] = j;
-        ++count;
-      }
-    }
-    return count;
-  }
-  std::vector<int64_t> found(static_cast<size_t>(n));
-#pragma omp parallel for schedule(static)
-  for (int64_t j = 0; j < n; ++j) {
-    prefetch(j);
-    found[j] = t->find(dst_keys[j] + delta);
-  }
-  for (int64_t j = 0; j < n; ++j) {
+  for (int64_t j = 0; j < n_dst; ++j)
     if (found[j] >= 0) {
       in_rows[count] = found[j];
       out_rows[count] = j;
       ++count;
     }
-  }
   return count;
 }
 
@@ -188,14 +145,12 @@ int64_t insmos_strided_sites(const int64_t* coords, int64_t n, int64_t dim, cons
     }
   }
   const int64_t m = static_cast<int64_t>(cand.size()) / row;
-  Table seen(m);
+  KeySet seen(m);
   for (int64_t i = 0; i < m; ++i) {
     const int64_t* o = cand.data() + i * row;
     int64_t key = o[0];
     for (int64_t d = 0; d < dim; ++d) key = (key << bits[d]) | (o[1 + d] + (int64_t{1} << (bits[d] - 1)));
-    Table::Slot& slot = seen.probe(key);
-    if (slot.key == key) continue;
-    slot.key = key;
+    if (!seen.insert(key)) continue;
     std::memcpy(out + count * row, o, sizeof(int64_t) * static_cast<size_t>(row));
     ++count;
   }

@@ -70,14 +70,11 @@ def library():
         warnings.warn(f"native sparse kernels unavailable, using plain PyTorch: {detail}")
         return None
     i64, ptr = ctypes.c_int64, ctypes.c_void_p
-    lib.insmos_table_build.restype = ptr
-    lib.insmos_table_build.argtypes = [ptr, i64]
-    lib.insmos_table_free.argtypes = [ptr]
-    lib.insmos_table_pairs.restype = i64
-    lib.insmos_table_pairs.argtypes = [ptr, ptr, i64, i64, ptr, ptr]
     lib.insmos_pairs_by_row.argtypes = [ptr, ptr, ptr, i64, i64, ptr, ptr, ptr]
     lib.insmos_conv_rows.argtypes = [ptr, i64, ptr, i64, ptr, ptr, ptr, i64, ptr]
     lib.insmos_conv_weight_grad.argtypes = [ptr, i64, ptr, i64, ptr, ptr, ptr, i64, ptr]
+    lib.insmos_merge_pairs.restype = i64
+    lib.insmos_merge_pairs.argtypes = [ptr, ptr, i64, ptr, ptr, i64, i64, ptr, ptr, ptr]
     lib.insmos_strided_sites.restype = i64
     lib.insmos_strided_sites.argtypes = [ptr, i64, i64, ptr, i64, ptr, ptr, ptr, ptr, ptr]
     lib.insmos_voxels_in_boxes.argtypes = [ptr, ptr, ptr, ptr, ptr, ptr, ptr, ptr, ptr, ptr, i64, i64, ptr]
@@ -91,28 +88,6 @@ def usable(*tensors: torch.Tensor) -> bool:
 
 def _p(t: torch.Tensor):
     return ctypes.c_void_p(t.data_ptr()) if t is not None else None
-
-
-class HashTable:
-    """A native hash table of packed keys (row index per key)."""
-
-    def __init__(self, keys: torch.Tensor):
-        self.keys = keys.contiguous()
-        self._handle = library().insmos_table_build(_p(self.keys), len(self.keys))
-
-    def __del__(self):
-        if getattr(self, "_handle", None) and library() is not None:
-            library().insmos_table_free(self._handle)
-            self._handle = None
-
-    def pairs(self, query_keys: torch.Tensor, delta: int):
-        """(rows in this table, rows of the queries) where query + delta is present, in query order."""
-        query_keys = query_keys.contiguous()
-        n = len(query_keys)
-        rows_in = torch.empty(n, dtype=torch.long)
-        rows_out = torch.empty(n, dtype=torch.long)
-        count = library().insmos_table_pairs(self._handle, _p(query_keys), n, int(delta), _p(rows_in), _p(rows_out))
-        return rows_in[:count], rows_out[:count]
 
 
 def pairs_by_row(rows: torch.Tensor, other: torch.Tensor, offsets: torch.Tensor, n_rows: int):
@@ -181,3 +156,16 @@ def voxels_in_boxes(v, x_order, x_lo, x_hi, centre, half, c, s, reach, labels, o
     library().insmos_voxels_in_boxes(_p(f64[0]), _p(i64[0]), _p(i64[1]), _p(i64[2]), _p(f64[1]), _p(f64[2]),
                                      _p(f64[3]), _p(f64[4]), _p(f64[5]), _p(i64[3]), len(i64[1]), onehot.shape[1],
                                      _p(onehot))
+
+
+def merge_pairs(src_index, dst_index, delta: int, found: torch.Tensor):
+    """(source rows, destination rows) where destination key + delta is a source key, in
+    destination row order, by a merge of the two sets' sorted keys (sparse.SiteIndex);
+    ``found`` is scratch of one int64 per destination site."""
+    n = dst_index.size
+    rows_in = torch.empty(n, dtype=torch.long)
+    rows_out = torch.empty(n, dtype=torch.long)
+    count = library().insmos_merge_pairs(_p(src_index.sorted_keys), _p(src_index.order), src_index.size,
+                                         _p(dst_index.sorted_keys), _p(dst_index.order), n, int(delta), _p(found),
+                                         _p(rows_in), _p(rows_out))
+    return rows_in[:count], rows_out[:count]
