@@ -71,7 +71,7 @@ from tqdm import tqdm
 from .baseline import FreeSpaceConfig, RangeImage, min_filter
 from .data import boxes as box_io
 from .data.kitti import PRED_STATIC_ID, Sequence, read_times, write_label
-from .scan_window import valid_mask
+from .scan_window import transform_points, valid_mask
 
 # Moving semantic ids of the guessed classes (SemanticKITTI: moving-car, -bicyclist, -person).
 MOVING_ID_OF_CLASS = {box_io.CAR: 252, box_io.CYCLIST: 253, box_io.PEDESTRIAN: 254}
@@ -309,7 +309,7 @@ def scan_evidence(cache: ScanCache, t: int, cfg: AutolabelConfig) -> ScanEvidenc
         if j == t:
             continue
         to_j = np.linalg.inv(cache.seq.pose(j)) @ pose
-        through, on_surface = cache.image(j).evidence(xyz @ to_j[:3, :3].T + to_j[:3, 3])
+        through, on_surface = cache.image(j).evidence(transform_points(xyz, to_j))
         counts["past" if j < t else "future"] += through
         surface += on_surface
     return ScanEvidence(counts["past"], counts["future"], surface)
@@ -369,7 +369,7 @@ def scan_candidates(t: int, xyz: np.ndarray, ground: np.ndarray, evidence: ScanE
         taken.add(comp)
         if len(members) < cfg.ego_max_points and np.linalg.norm(xyz[members, :2].mean(axis=0)) < cfg.ego_radius:
             continue
-        world = xyz[members] @ pose[:3, :3].T + pose[:3, 3]
+        world = transform_points(xyz[members], pose)
         out.append(Candidate(t, members, world.mean(axis=0), float(evident[members].mean()),
                              float(static[members].mean())))
     return out
@@ -558,7 +558,7 @@ def _track_size(track: Track, seq: Sequence, cfg: AutolabelConfig) -> tuple[floa
     for cand in track.candidates:
         points, valid = load_scan(seq, cand.scan, cfg)
         pose = seq.pose(cand.scan)
-        world = points[valid][cand.members, :3].astype(np.float64) @ pose[:3, :3].T + pose[:3, 3]
+        world = transform_points(points[valid][cand.members], pose)
         sizes.append(heading_box(world, yaw)[3:5])
     length, width = np.percentile(np.array(sizes), 80, axis=0)
     if yaw is None:  # no heading: the longer side is the length

@@ -32,7 +32,7 @@ import numpy as np
 from tqdm import tqdm
 
 from .data.kitti import Sequence, write_prediction
-from .scan_window import ScanWindow
+from .scan_window import ScanWindow, transform_points
 
 
 @dataclass(frozen=True)
@@ -111,7 +111,7 @@ def free_space_moving(points: np.ndarray, pose: np.ndarray, past: list, cfg: Fre
     votes = np.zeros(len(xyz), np.int32)
     for past_points, past_pose in past:
         to_past = np.linalg.inv(past_pose) @ pose
-        in_past = xyz @ to_past[:3, :3].T + to_past[:3, 3]
+        in_past = transform_points(xyz, to_past)
         votes += RangeImage(past_points[:, :3], cfg).seen_through(in_past)
     near = np.linalg.norm(xyz, axis=1) < cfg.min_range
     return (votes >= cfg.min_votes) & ~near

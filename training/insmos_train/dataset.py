@@ -132,8 +132,8 @@ def augment(points: np.ndarray, boxes: np.ndarray, rng: np.random.Generator):
     angle = rng.uniform(-math.pi / 4, math.pi / 4)
     c, s = math.cos(angle), math.sin(angle)
     rot = np.array([[c, -s], [s, c]])
-    points[:, :2] = (points[:, :2].astype(np.float64) @ rot.T).astype(np.float32)
-    boxes[:, :2] = boxes[:, :2] @ rot.T
+    points[:, :2] = rotate_xy(points, c, s)
+    boxes[:, :2] = rotate_xy(boxes, c, s)
     boxes[:, 6] += angle
     scale = rng.uniform(0.95, 1.05)
     points[:, :3] = (points[:, :3] * scale).astype(np.float32)
@@ -141,6 +141,14 @@ def augment(points: np.ndarray, boxes: np.ndarray, rng: np.random.Generator):
     turn = np.eye(4)
     turn[:2, :2] = rot
     return points, boxes, np.diag([scale, scale, scale, 1.0]) @ turn @ flip
+
+
+def rotate_xy(rows: np.ndarray, c: float, s: float) -> np.ndarray:
+    """(N, 2) float64: the first two columns of ``rows`` turned by the angle of cosine c and sine
+    s, element-wise in float64 (x c - y s, x s + y c; not a BLAS product, see
+    scan_window.transform_points)."""
+    x, y = rows[:, 0].astype(np.float64), rows[:, 1].astype(np.float64)
+    return np.stack([x * c + y * -s, x * s + y * c], axis=1)
 
 
 def moving_share(dataset: WindowDataset) -> float:

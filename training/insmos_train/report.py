@@ -18,6 +18,7 @@ from .decision import Decision
 from .evaluate import evaluate
 from .report_real import figures_link, real_section
 from .report_runs import baseline_predictions, engine_run, labelled_predictions, predictions
+from .scan_window import transform_points
 
 ABLATION_ROWS = [  # (run folder name, description); the paper's Table IV
     ("ablation_motion_only", "MotionNet only"),
@@ -153,7 +154,7 @@ def moving_box_speeds(seq: Sequence, i: int) -> tuple[np.ndarray, np.ndarray]:
     dt = seq.time(i) - seq.time(i - 1)
 
     def world(boxes, pose):
-        return boxes[:, :3] @ pose[:3, :3].T + pose[:3, 3]
+        return transform_points(boxes, pose)
 
     here, there = world(now["boxes"][moving], seq.pose(i)), world(before["boxes"], seq.pose(i - 1))
     for k, (centre, label) in enumerate(zip(here, now["labels"][moving])):

@@ -40,12 +40,28 @@ def valid_mask(points: np.ndarray, max_range: float) -> np.ndarray:
     return finite & (r2 <= np.float32(max_range) ** 2)
 
 
+def transform_points(xyz: np.ndarray, T: np.ndarray, dtype=np.float64) -> np.ndarray:
+    """(N, 3) array of ``dtype``: the points ``xyz`` (N, >= 3) through the rigid transform ``T``
+    (4x4 or 3x4), per axis ``x * T[d, 0] + y * T[d, 1] + z * T[d, 2] + T[d, 3]``, left to right in
+    float64, rounded once to ``dtype``: what the C++ core computes (scan_window.cpp,
+    transform_rows). Element-wise on purpose, not ``xyz @ R.T``: numpy hands a matrix product to
+    BLAS, whose summation order and use of FMAs depend on the machine, and for (N, 3) @ (3, 3) the
+    call costs about ten times these passes (30 against 3 ms a 120k-point scan)."""
+    xyz = np.asarray(xyz)
+    T = np.asarray(T, np.float64)
+    x, y, z = (xyz[:, d].astype(np.float64) for d in range(3))
+    out = np.empty((len(xyz), 3), dtype)
+    for d in range(3):
+        out[:, d] = x * T[d, 0] + y * T[d, 1] + z * T[d, 2] + T[d, 3]
+    return out
+
+
 def align(points: np.ndarray, pose_from: np.ndarray, pose_to: np.ndarray) -> np.ndarray:
     """Points of a scan taken at pose_from, expressed in the frame of pose_to (float64 math)."""
     T = np.linalg.inv(pose_to) @ pose_from
-    xyz = points[:, :3].astype(np.float64)
-    out = points.copy()
-    out[:, :3] = (xyz @ T[:3, :3].T + T[:3, 3]).astype(np.float32)
+    out = np.empty_like(points)
+    out[:, :3] = transform_points(points, T, np.float32)  # rounded once, whatever the input
+    out[:, 3:] = points[:, 3:]
     return out
 
 
@@ -69,13 +85,7 @@ def odometry_cells(points: np.ndarray, pose: np.ndarray, voxel_size: float) -> n
     "odometry"``): x_o = R p + T per axis as ``R[d, 0] * x + R[d, 1] * y + R[d, 2] * z + T[d]``,
     summed left to right in float64 from the float32 point, then floor(x_o / voxel_size) in
     float64. A past scan's cells are then the same in every window it belongs to."""
-    xyz = points[:, :3].astype(np.float64)
-    pose = np.asarray(pose, np.float64)
-    cells = np.empty((len(xyz), 3), np.int64)
-    for d in range(3):
-        x_o = xyz[:, 0] * pose[d, 0] + xyz[:, 1] * pose[d, 1] + xyz[:, 2] * pose[d, 2] + pose[d, 3]
-        cells[:, d] = np.floor(x_o / float(voxel_size)).astype(np.int64)
-    return cells
+    return np.floor(transform_points(points, pose) / float(voxel_size)).astype(np.int64)
 
 
 # Odometry-frame cells are stored relative to an anchor cell near the current scan, to keep them

@@ -1,7 +1,7 @@
 """The scan window: past scans by timestamp, alignment, reset on time jumps, invalid points."""
 import numpy as np
 
-from insmos_train.scan_window import ScanWindow, align, quantize_4d, stack_window, window_indices
+from insmos_train.scan_window import ScanWindow, align, quantize_4d, stack_window, transform_points, window_indices
 
 
 def pose_x(x):
@@ -52,6 +52,24 @@ def test_past_scans_are_aligned_into_the_current_frame():
     (_, cur), (_, past) = w.frames()
     assert np.allclose(past[0, :3], [7, 0, 0])  # the static point is where the current scan sees it
     assert np.allclose(align(past, pose_x(3), pose_x(0))[0, :3], [10, 0, 0])
+
+
+def test_alignment_is_the_cores_left_to_right_float64_sum_rounded_once():
+    # every coordinate as scan_window.cpp's transform_rows computes it: r0 x + r1 y + r2 z + t in
+    # double, left to right, one rounding to float; Python's float arithmetic is IEEE double
+    rng = np.random.default_rng(3)
+    points = (rng.standard_normal((200, 4)) * 40).astype(np.float32)
+    angle = 0.7
+    T = np.eye(4)
+    T[:3, :3] = [[np.cos(angle), -np.sin(angle), 0.01], [np.sin(angle), np.cos(angle), -0.02], [0.003, 0.02, 1.0]]
+    T[:3, 3] = [12.345678, -3.21, 0.5]
+    exact = transform_points(points, T)
+    out = align(points, T, np.eye(4))
+    for p, e, o in zip(points, exact, out):
+        x, y, z = (float(v) for v in p[:3])
+        want = [float(T[d, 0]) * x + float(T[d, 1]) * y + float(T[d, 2]) * z + float(T[d, 3]) for d in range(3)]
+        assert e.tolist() == want
+        assert o[:3].tolist() == [float(np.float32(w)) for w in want] and o[3] == p[3]
 
 
 def test_invalid_points_never_enter_the_window():
